@@ -7,9 +7,10 @@
 //! 1. The coordinator publishes snapshot `k` (header: tick, generation,
 //!    virtual agent; slice: every slot's state) and notifies `fpf/tick`.
 //! 2. Each member reads it in place, computes its state at `k + 1` with
-//!    [`formation::step_robot`], publishes it on its own `fpf/report/<id>`
-//!    and notifies `fpf/done` with its id as the event id, so the
-//!    coordinator receives from exactly that robot's subscriber.
+//!    [`formation::step_robot`], writes it to its own `fpf/report/<id>`
+//!    (an iceoryx2 blackboard with one entry: the robot's latest report)
+//!    and notifies `fpf/done` with its id as the event id (or counts it on
+//!    the futex page), so the coordinator reads exactly that robot's entry.
 //! 3. The coordinator waits for every member's report, up to the tick
 //!    deadline; a member that misses it leaves the membership.
 //! 4. It advances the virtual agent with [`formation::step_virtual_agent`]
@@ -24,14 +25,14 @@ use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::reader::{BlackboardValue, EntryHandle, Reader};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use ipc_types::wake::{WakeMode, WakePage};
 use ipc_types::{
     announce_service, done_event, node_builder, remove_run_leftovers, report_service, run_config,
     snapshot_service, tick_event, AnnounceHeader, Report, ReportKind, RobotSlot, RunId, SlotStatus,
-    SnapshotHeader, SnapshotKind, PROTOCOL_VERSION,
+    SnapshotHeader, SnapshotKind, PROTOCOL_VERSION, REPORT_ENTRIES,
 };
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
@@ -307,11 +308,66 @@ struct Ports {
     snap_pub: Publisher<ipc::Service, [RobotSlot], SnapshotHeader>,
     tick: Notifier<ipc::Service>,
     done: Listener<ipc::Service>,
-    reports: Vec<Subscriber<ipc::Service, Report, ()>>,
+    reports: Vec<ReportEntry>,
     announce: Publisher<ipc::Service, [u8], AnnounceHeader>,
     /// The futex page (`--wake futex`).
     wake: Option<WakePage>,
     _node: Node<ipc::Service>,
+}
+
+/// Robot `id`'s reports: its `fpf/report/<id>` blackboard, one entry of
+/// which the robot process overwrites with every report
+/// ([`ipc_types::REPORT_ENTRIES`] says why there are several).
+///
+/// A blackboard rather than a publish-subscribe service: a report is read
+/// once per tick and only the newest counts, so a queue buys nothing, and
+/// writing an entry is a copy into a lock-free cell where sending a sample
+/// loans, delivers and later reclaims a chunk. At N = 1024 the sample path
+/// was about 9 % of a robot's CPU and 4 % of the coordinator's (perf).
+struct ReportEntry {
+    entries: Vec<EntryHandle<ipc::Service, u32, Report>>,
+    /// Per entry, the value read last: a re-read of the same write is skipped.
+    last: Vec<Option<BlackboardValue<Report>>>,
+    /// The entry of the robot's current process (the one its hello came on).
+    current: usize,
+    _reader: Reader<ipc::Service, u32>,
+}
+
+impl ReportEntry {
+    /// Entry `k`'s report if it was written since it was last read.
+    fn take_entry(&mut self, k: usize) -> Option<Report> {
+        let entry = &self.entries[k];
+        if self.last[k]
+            .as_ref()
+            .is_some_and(|l| entry.is_up_to_date(l))
+        {
+            return None;
+        }
+        let v = entry.get();
+        let r = *v;
+        self.last[k] = Some(v);
+        // An entry's initial value (all zero) is no report.
+        (r.kind != 0).then_some(r)
+    }
+
+    /// The robot's newest unread report: from its current process's entry,
+    /// or else a hello on another entry (a new process of this robot id),
+    /// which makes that entry the current one.
+    fn take(&mut self) -> Option<Report> {
+        if let Some(r) = self.take_entry(self.current) {
+            return Some(r);
+        }
+        let current = self.current;
+        for k in (0..self.entries.len()).filter(|&k| k != current) {
+            if let Some(r) = self.take_entry(k) {
+                if r.report_kind() == Some(ReportKind::Hello) {
+                    self.current = k;
+                    return Some(r);
+                }
+            }
+        }
+        None
+    }
 }
 
 impl Ports {
@@ -386,22 +442,31 @@ fn open_ports(
         .map_err(ipc_err("done listener"))?;
     let mut reports = Vec::with_capacity(capacity);
     for id in 0..capacity as u32 {
-        let svc = node
+        let mut board = node
             .service_builder(&report_service(id))
-            .publish_subscribe::<Report>()
-            .max_publishers(2)
-            .max_subscribers(1)
-            .max_nodes(4)
-            .history_size(0)
-            .subscriber_max_buffer_size(4)
-            .enable_safe_overflow(true)
+            .blackboard_creator::<u32>()
+            .max_readers(1)
+            .max_nodes(4);
+        for k in 0..REPORT_ENTRIES {
+            board = board.add::<Report>(k, Report::default());
+        }
+        let svc = board
             .create()
-            .map_err(ipc_err("create report service"))?;
-        reports.push(
-            svc.subscriber_builder()
-                .create()
-                .map_err(ipc_err("report subscriber"))?,
-        );
+            .map_err(ipc_err("create report blackboard"))?;
+        let reader = svc
+            .reader_builder()
+            .create()
+            .map_err(ipc_err("report reader"))?;
+        let entries = (0..REPORT_ENTRIES)
+            .map(|k| reader.entry::<Report>(&k))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(ipc_err("report entry"))?;
+        reports.push(ReportEntry {
+            last: (0..entries.len()).map(|_| None).collect(),
+            entries,
+            current: 0,
+            _reader: reader,
+        });
     }
     // A page left by a SIGKILLed coordinator of this run id goes first: the
     // page belongs to the coordinator alone, and the live-coordinator check
@@ -591,7 +656,7 @@ fn process_alive(pid: u32) -> bool {
 
 /// Waits for a hello on robot `id`'s report service; its incarnation.
 fn wait_hello(
-    ports: &Ports,
+    ports: &mut Ports,
     id: usize,
     hash: &[u8; 32],
     until: Instant,
@@ -604,9 +669,7 @@ fn wait_hello(
         let _ = ports
             .done
             .timed_wait(|e| ids.push(e.id.as_value()), Duration::from_millis(10));
-        let sub = ports.reports.get(id)?;
-        while let Ok(Some(s)) = sub.receive() {
-            let r = *s.payload();
+        if let Some(r) = ports.reports.get_mut(id)?.take() {
             if r.report_kind() == Some(ReportKind::Hello) && validate_report(&r, id as u32, hash) {
                 return Some((r.incarnation, r.pid));
             }
@@ -841,7 +904,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
     let capacity = scenario.robots.count;
     let hash = scenario.hash();
     let services_at = Instant::now();
-    let ports = open_ports(&run, &scenario, capacity, a.wake)?;
+    let mut ports = open_ports(&run, &scenario, capacity, a.wake)?;
     if let Some(p) = &a.ready_file {
         if let Err(e) = std::fs::write(p, format!("{run}\n")) {
             shutdown(ports, None, &run);
@@ -917,11 +980,10 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
         let wait = Duration::from_millis(if still_spawning { 1 } else { 20 });
         let _ = ports.done.timed_wait(|e| ids.push(e.id.as_value()), wait);
         for &id in &ids {
-            let Some(sub) = ports.reports.get(id) else {
+            let Some(entry) = ports.reports.get_mut(id) else {
                 continue;
             };
-            while let Ok(Some(s)) = sub.receive() {
-                let r = *s.payload();
+            if let Some(r) = entry.take() {
                 if r.report_kind() == Some(ReportKind::Hello)
                     && validate_report(&r, id as u32, &hash)
                 {
@@ -982,7 +1044,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                 }
             }
             match wait_hello(
-                &ports,
+                &mut ports,
                 id,
                 &hash,
                 t + Duration::from_secs_f64(a.join_timeout_s),
@@ -1157,16 +1219,16 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                     .timed_wait(|e| ids.push(e.id.as_value()), (deadline - now).min(cycle));
             }
             for &id in &ids {
-                let Some(sub) = ports.reports.get(id) else {
+                let Some(entry) = ports.reports.get_mut(id) else {
                     continue;
                 };
-                while let Ok(Some(s)) = sub.receive() {
-                    let r = *s.payload();
+                if let Some(r) = entry.take() {
                     if !pending.get(id).copied().unwrap_or(false) {
                         // A robot started again with the id of a dead one.
                         if robots[id].is_none()
                             && r.report_kind() == Some(ReportKind::Hello)
                             && validate_report(&r, id as u32, &hash)
+                            && !joiners.iter().any(|j| j.0 == id && j.1 == r.incarnation)
                         {
                             joiners.push((id, r.incarnation, r.pid, Instant::now()));
                         }

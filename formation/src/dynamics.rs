@@ -493,6 +493,75 @@ impl NeighbourGrid {
     }
 }
 
+/// Where [`near_in_order`]'s three searches (one per grid column) ended
+/// last time; start with `SearchHint::default()`, keep one per robot.
+#[derive(Debug, Clone, Default)]
+pub struct SearchHint([usize; 3]);
+
+impl SearchHint {
+    /// A hint that starts the three searches at these ranks (any values,
+    /// also past the end: the result is the same, only the reads differ).
+    pub fn from_ranks(ranks: [usize; 3]) -> SearchHint {
+        SearchHint(ranks)
+    }
+}
+
+/// The first `k < len` with `ranked(k) >= key` (or `len`), for `ranked`
+/// ascending over `0..len`: galloping from `hint`, then a binary search in
+/// the bracket found. The answer is the same for every `hint`.
+fn lower_bound_from<K: Ord>(
+    ranked: &impl Fn(usize) -> K,
+    len: usize,
+    key: K,
+    hint: usize,
+) -> usize {
+    let h = hint.min(len);
+    // Bracket the answer in (a, b]: every k < a has ranked(k) < key, and
+    // b == len or ranked(b) >= key.
+    let (mut a, mut b);
+    if h < len && ranked(h) < key {
+        // Forward: the answer is above h.
+        a = h + 1;
+        let mut step = 1;
+        loop {
+            let probe = h.saturating_add(step);
+            if probe >= len {
+                b = len;
+                break;
+            }
+            if ranked(probe) >= key {
+                b = probe;
+                break;
+            }
+            a = probe + 1;
+            step *= 2;
+        }
+    } else {
+        // Backward: the answer is at h or below.
+        b = h;
+        a = 0;
+        let mut step = 1;
+        while step <= h {
+            let probe = h - step;
+            if ranked(probe) < key {
+                a = probe + 1;
+                break;
+            }
+            b = probe;
+            step *= 2;
+        }
+    }
+    while a < b {
+        let mid = a + (b - a) / 2;
+        if ranked(mid) < key {
+            a = mid + 1;
+        } else {
+            b = mid;
+        }
+    }
+    a
+}
+
 fn cell_of(cell: f64, p: Vector2<f64>) -> (i64, i64) {
     (floor_i64(p.x / cell), floor_i64(p.y / cell))
 }
@@ -521,6 +590,11 @@ pub fn grid_cell(cutoff: f64, p: Vector2<f64>) -> (i64, i64) {
 /// ([`NeighbourGrid::ranked`]). The robot process's counterpart of
 /// [`NeighbourGrid::near`]: O(log N) reads instead of a scan of every slot.
 ///
+/// `hint` carries where each of the three searches ended last time: a
+/// robot moves little between ticks, so a search that starts there (and
+/// gallops outwards) reads a few ranks instead of log2 N. The ranks found
+/// are the same from any hint, so the result does not depend on it.
+///
 /// Returns `false` (and leaves `out` unspecified) if what the search read
 /// does not fit `snap`: ranks out of order, or a candidate that is not a
 /// member or not in the cell published for it; the caller then scans.
@@ -531,23 +605,17 @@ pub fn near_in_order<S: Snapshot + ?Sized>(
     ranked: impl Fn(usize) -> (i64, i64, usize),
     p: Vector2<f64>,
     out: &mut Vec<usize>,
+    hint: &mut SearchHint,
 ) -> bool {
     out.clear();
     let cell = NeighbourGrid::cell_size(cutoff);
     let (cx, cy) = cell_of(cell, p);
-    for x in cx.saturating_sub(1)..=cx.saturating_add(1) {
+    for (column, x) in (cx.saturating_sub(1)..=cx.saturating_add(1)).enumerate() {
         let lo = (x, cy.saturating_sub(1), 0);
         let hi = (x, cy.saturating_add(1), usize::MAX);
         // The first rank not below `lo`, then forward while within `hi`.
-        let (mut a, mut b) = (0usize, len);
-        while a < b {
-            let mid = a + (b - a) / 2;
-            if ranked(mid) < lo {
-                a = mid + 1;
-            } else {
-                b = mid;
-            }
-        }
+        let a = lower_bound_from(&ranked, len, lo, hint.0[column]);
+        hint.0[column] = a;
         let mut prev = None;
         for k in a..len {
             let e = ranked(k);

@@ -58,6 +58,8 @@ impl fmt::Display for Kill {
 /// A restart `ID@TICK` brings robot `ID` back in snapshot `TICK`, at rest
 /// where it was last seen (a robot whose onboard computer rebooted stays
 /// where it stopped); it needs a kill of `ID` at a tick below `TICK - 1`.
+/// A robot can be killed and restarted again and again
+/// ([`FaultPlan::validate`] has the rules).
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct FaultPlan {
     /// Robots killed when a tick begins.
@@ -67,22 +69,21 @@ pub struct FaultPlan {
 }
 
 impl FaultPlan {
-    /// Checks the plan against a scenario (see [`validate_kills`]).
+    /// Checks the plan against a scenario: ids in range, ticks below
+    /// `max_ticks`, and per robot its kills and restarts alternate, in tick
+    /// order, starting with a kill: a robot is killed only while it runs, a
+    /// restart comes at least two ticks after its kill (the robot is gone
+    /// for at least one tick), and a robot can be killed and restarted any
+    /// number of times. Returns a message naming the bad entry.
     pub fn validate(&self, robots: usize, max_ticks: u64) -> Result<(), String> {
         validate_kills(&self.kills, robots, max_ticks)?;
-        let mut seen = std::collections::BTreeSet::new();
+        let mut events: Vec<(u32, u64, bool)> = Vec::new();
         for r in &self.restarts {
-            let Some(k) = self.kills.iter().find(|k| k.robot == r.robot) else {
+            if r.robot as usize >= robots {
                 return Err(format!(
-                    "--restart {r}: robot {} is never killed (add --kill {}@TICK)",
-                    r.robot, r.robot
-                ));
-            };
-            if r.tick <= k.tick + 1 {
-                return Err(format!(
-                    "--restart {r}: must come after tick {} (the robot is killed at {})",
-                    k.tick + 1,
-                    k.tick
+                    "--restart {r}: robot {} is outside the scenario (robots 0..={})",
+                    r.robot,
+                    robots.saturating_sub(1)
                 ));
             }
             if r.tick >= max_ticks {
@@ -91,19 +92,54 @@ impl FaultPlan {
                     r.tick
                 ));
             }
-            if !seen.insert(r.robot) {
-                return Err(format!(
-                    "--restart {r}: robot {} is restarted twice",
-                    r.robot
-                ));
+            events.push((r.robot, r.tick, true));
+        }
+        events.extend(self.kills.iter().map(|k| (k.robot, k.tick, false)));
+        // Per robot in tick order; at one tick a restart sorts first, so a
+        // kill at its restart's tick is refused as too early.
+        events.sort_unstable_by_key(|&(robot, tick, restart)| (robot, tick, !restart));
+        let mut last: Option<(u32, u64, bool)> = None;
+        for &(robot, tick, restart) in &events {
+            let e = Kill { robot, tick };
+            let prev = last.filter(|p| p.0 == robot);
+            match (prev, restart) {
+                (None, true) => {
+                    return Err(format!(
+                        "--restart {e}: robot {robot} is not killed before tick {tick} (add --kill {robot}@TICK before it)"
+                    ))
+                }
+                (Some((_, _, true)), true) => {
+                    return Err(format!(
+                        "--restart {e}: robot {robot} is restarted twice without a --kill {robot}@TICK in between"
+                    ))
+                }
+                (Some((_, k, false)), true) if tick <= k + 1 => {
+                    return Err(format!(
+                        "--restart {e}: must come after tick {} (the robot is killed at {k})",
+                        k + 1
+                    ))
+                }
+                (Some((_, _, false)), false) => {
+                    return Err(format!(
+                        "--kill {e}: robot {robot} is killed twice without a --restart {robot}@TICK in between"
+                    ))
+                }
+                (Some((_, r, true)), false) if tick <= r => {
+                    return Err(format!(
+                        "--kill {e}: must come after tick {r} (the robot is restarted at {r})"
+                    ))
+                }
+                _ => {}
             }
+            last = Some((robot, tick, restart));
         }
         Ok(())
     }
 }
 
 /// Checks a kill schedule against a scenario: ids in range, ticks within the
-/// budget, no robot killed twice. Returns a message naming the bad entry.
+/// budget, no robot killed twice at one tick. Returns a message naming the
+/// bad entry. [`FaultPlan::validate`] checks kills against restarts.
 pub fn validate_kills(kills: &[Kill], robots: usize, max_ticks: u64) -> Result<(), String> {
     let mut seen = std::collections::BTreeSet::new();
     for k in kills {
@@ -120,8 +156,8 @@ pub fn validate_kills(kills: &[Kill], robots: usize, max_ticks: u64) -> Result<(
                 k.tick
             ));
         }
-        if !seen.insert(k.robot) {
-            return Err(format!("--kill {k}: robot {} is killed twice", k.robot));
+        if !seen.insert((k.robot, k.tick)) {
+            return Err(format!("--kill {k}: given twice"));
         }
     }
     Ok(())
@@ -153,11 +189,19 @@ mod tests {
             .unwrap_err()
             .contains("outside"));
         assert!(validate_kills(
-            &[Kill { robot: 1, tick: 1 }, Kill { robot: 1, tick: 2 }],
+            &[Kill { robot: 1, tick: 1 }, Kill { robot: 1, tick: 1 }],
             5,
             10
         )
         .is_err());
+        let two_kills = FaultPlan {
+            kills: vec![Kill { robot: 1, tick: 1 }, Kill { robot: 1, tick: 2 }],
+            restarts: vec![],
+        };
+        assert!(two_kills
+            .validate(5, 10)
+            .unwrap_err()
+            .contains("killed twice without a --restart"));
         assert!(validate_kills(&[Kill { robot: 1, tick: 10 }], 5, 10).is_err());
         let k = Kill { robot: 1, tick: 3 };
         let plan = |t| FaultPlan {
@@ -172,5 +216,53 @@ mod tests {
         }
         .validate(5, 10)
         .is_err());
+    }
+
+    fn events(spec: &[(&str, u32, u64)]) -> FaultPlan {
+        let mut plan = FaultPlan::default();
+        for &(what, robot, tick) in spec {
+            let e = Kill { robot, tick };
+            match what {
+                "kill" => plan.kills.push(e),
+                _ => plan.restarts.push(e),
+            }
+        }
+        plan
+    }
+
+    #[test]
+    fn kills_and_restarts_alternate_per_robot() {
+        // Given out of order, and mixed with another robot: fine.
+        let ok = events(&[
+            ("restart", 1, 30),
+            ("kill", 1, 10),
+            ("kill", 2, 10),
+            ("kill", 1, 40),
+            ("restart", 1, 12),
+            ("kill", 1, 20),
+        ]);
+        assert_eq!(ok.validate(5, 100), Ok(()));
+        let refused = |spec: &[(&str, u32, u64)], what: &str| {
+            let e = events(spec).validate(5, 100).unwrap_err();
+            assert!(e.contains(what), "{e}");
+        };
+        refused(
+            &[("kill", 1, 10), ("restart", 1, 12), ("restart", 1, 20)],
+            "restarted twice",
+        );
+        refused(
+            &[("kill", 1, 10), ("restart", 1, 12), ("kill", 1, 12)],
+            "must come after tick 12",
+        );
+        refused(
+            &[("kill", 1, 10), ("restart", 1, 11)],
+            "must come after tick 11",
+        );
+        refused(&[("restart", 1, 5), ("kill", 1, 10)], "not killed before");
+        refused(
+            &[("kill", 1, 10), ("restart", 7, 20)],
+            "outside the scenario",
+        );
+        refused(&[("kill", 1, 10), ("restart", 1, 100)], "max_ticks");
     }
 }

@@ -3,7 +3,7 @@
 //! cut-off drops is within its documented bound.
 
 use formation::dynamics::{
-    grid_cell, near_in_order, step_robot, step_robot_among, AgentState, NeighbourGrid,
+    grid_cell, near_in_order, step_robot, step_robot_among, AgentState, NeighbourGrid, SearchHint,
     SliceSnapshot,
 };
 use formation::sim::Simulation;
@@ -113,7 +113,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(200))]
 
     #[test]
-    fn grid_scan_and_all_pairs_are_bit_identical(robots in robots(), c in prop::sample::select(vec![0.5, 1.0, 1.5, 2.0, 3.7])) {
+    fn grid_scan_and_all_pairs_are_bit_identical(robots in robots(), c in prop::sample::select(vec![0.5, 1.0, 1.5, 2.0, 3.7]), hints in prop::collection::vec(0usize..80, 3)) {
         let m = model(Some(c));
         let snap = SliceSnapshot { va: AgentState::at_rest([0.3, -0.2]), robots: &robots };
         let mut grid = NeighbourGrid::default();
@@ -126,8 +126,18 @@ proptest! {
                 // A robot's binary search in the published order finds
                 // exactly the grid's neighbours.
                 grid.near(me.pos, &mut near);
-                prop_assert!(near_in_order(&snap, c, ranked.len(), |k| ranked[k], me.pos, &mut published));
+                prop_assert!(near_in_order(&snap, c, ranked.len(), |k| ranked[k], me.pos, &mut published, &mut SearchHint::default()));
                 prop_assert_eq!(&near, &published);
+                // From any hint (a search that starts where an earlier
+                // tick's ended, or anywhere, even past the end): the same.
+                let mut hint = SearchHint::default();
+                for round in 0..2 {
+                    if round == 0 {
+                        hint = SearchHint::from_ranks([hints[0], hints[1], hints[2]]);
+                    }
+                    prop_assert!(near_in_order(&snap, c, ranked.len(), |k| ranked[k], me.pos, &mut published, &mut hint));
+                    prop_assert_eq!(&near, &published);
+                }
             }
             let scan = step_robot(&m, &snap, i);
             let all = step_robot_among(&m, &snap, i, 0..robots.len());
@@ -194,7 +204,8 @@ fn a_published_order_that_does_not_fit_is_refused() {
         ranked.len(),
         |k| ranked[k],
         p,
-        &mut out
+        &mut out,
+        &mut SearchHint::default()
     ));
     assert!(!out.is_empty());
     // A neighbour published in the wrong cell: refused, so the robot scans.
@@ -207,7 +218,8 @@ fn a_published_order_that_does_not_fit_is_refused() {
         wrong.len(),
         |k| wrong[k],
         p,
-        &mut out
+        &mut out,
+        &mut SearchHint::default()
     ));
     // A published neighbour that is not a member: refused.
     let mut holed = robots.clone();
@@ -222,7 +234,8 @@ fn a_published_order_that_does_not_fit_is_refused() {
         ranked.len(),
         |k| ranked[k],
         p,
-        &mut out
+        &mut out,
+        &mut SearchHint::default()
     ));
 }
 

@@ -19,8 +19,8 @@ pub mod wire;
 
 pub use names::{
     announce_service, done_event, done_event_id, report_service, report_service_name, service_name,
-    snapshot_service, tick_event, ANNOUNCE_SERVICE, DONE_EVENT, REPORT_SERVICE_PREFIX,
-    SNAPSHOT_SERVICE, TICK_EVENT,
+    snapshot_service, tick_event, ANNOUNCE_SERVICE, DONE_EVENT, REPORT_ENTRIES,
+    REPORT_SERVICE_PREFIX, SNAPSHOT_SERVICE, TICK_EVENT,
 };
 pub use run::{
     list_run_leftovers, node_builder, remove_run_leftovers, run_config, run_root_path, shm_prefix,

@@ -24,6 +24,16 @@ pub const TICK_EVENT: &str = "fpf/tick";
 pub const DONE_EVENT: &str = "fpf/done";
 /// Prefix of the per-robot report services; the full name is `fpf/report/<robot id>`.
 pub const REPORT_SERVICE_PREFIX: &str = "fpf/report/";
+/// How many entries (keys `0..REPORT_ENTRIES`, each a [`crate::Report`])
+/// a robot's report blackboard `fpf/report/<robot id>` has. A robot process
+/// writes one of them, the first it can take, and overwrites it with every
+/// report; the coordinator reads it.
+///
+/// More than one because iceoryx2 0.10 never frees the entry of a writer
+/// that crashed (its producer flag stays set after the dead node's cleanup):
+/// each robot process that dies without exiting uses up one entry, so a
+/// robot id can crash this many times in one run and still rejoin.
+pub const REPORT_ENTRIES: u32 = 16;
 
 /// Builds an iceoryx2 [`ServiceName`] from a string (fails for empty names, names longer than
 /// 255 bytes or names starting with the reserved `iox2://`).

@@ -17,15 +17,16 @@
 pub mod wire_snapshot;
 
 use clap::Parser;
-use formation::dynamics::{near_in_order, step_robot_among};
+use formation::dynamics::{near_in_order, step_robot_among, SearchHint};
 use formation::{step_robot, Model, Scenario};
 use iceoryx2::node::NodeView;
+use iceoryx2::port::writer::{EntryHandleMutError, WriterCreateError};
 use iceoryx2::prelude::*;
 use ipc_types::wake::{WakeMode, WakePage, Woken};
 use ipc_types::{
     announce_service, done_event, done_event_id, node_builder, report_service, run_config,
     snapshot_service, tick_event, AnnounceHeader, Report, ReportKind, RobotSlot, RunId, SlotStatus,
-    SnapshotHeader, SnapshotKind, PROTOCOL_VERSION,
+    SnapshotHeader, SnapshotKind, PROTOCOL_VERSION, REPORT_ENTRIES,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -228,6 +229,22 @@ pub fn run_with(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError>
     result
 }
 
+/// Removes the resources of the run's dead nodes; how many there were.
+fn remove_dead_nodes(run: &RunId) -> usize {
+    let mut dead = Vec::new();
+    let _ = Node::<ipc::Service>::list(&run_config(run), |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    });
+    let n = dead.len();
+    for d in dead {
+        let _ = d.try_remove_stale_resources();
+    }
+    n
+}
+
 fn any_live_node(run: &RunId) -> bool {
     let mut alive = false;
     let _ = Node::<ipc::Service>::list(&run_config(run), |state| {
@@ -421,15 +438,50 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
         .notifier_builder()
         .create()
         .map_err(ipc("done notifier"))?;
+    // The report: the one entry of this robot's blackboard, overwritten
+    // with every report (the coordinator reads the newest once per tick).
     let report = node
         .service_builder(&report_service(args.id))
-        .publish_subscribe::<Report>()
+        .blackboard_opener::<u32>()
         .open()
-        .map_err(ipc("open report service"))?;
-    let report_pub = report
-        .publisher_builder()
-        .create()
-        .map_err(ipc("report publisher"))?;
+        .map_err(ipc("open report blackboard"))?;
+    let mut pause = Duration::from_millis(2);
+    let report_writer = loop {
+        match report.writer_builder().create() {
+            Ok(w) => break w,
+            // The blackboard has one writer. This process holds the id's
+            // lock, so the writer there is a dead incarnation's whose node
+            // nobody has cleaned up yet (a fast restart from outside).
+            Err(WriterCreateError::ExceedsMaxSupportedWriters) if Instant::now() < deadline => {
+                let removed = remove_dead_nodes(&run);
+                tracing::debug!(removed, "report writer taken by a dead incarnation");
+                if node.wait(pause).is_err() {
+                    return Err(AgentError::Terminated);
+                }
+                pause = (pause * 2).min(Duration::from_millis(50));
+            }
+            Err(e) => return Err(ipc("report writer")(e)),
+        }
+    };
+    // The first free entry: an entry stays taken after its writer crashed.
+    let mut report_entry = None;
+    for k in 0..REPORT_ENTRIES {
+        match report_writer.entry::<Report>(&k) {
+            Ok(e) => {
+                report_entry = Some(e);
+                break;
+            }
+            Err(EntryHandleMutError::HandleAlreadyExists) => continue,
+            Err(e) => return Err(ipc("report entry")(e)),
+        }
+    }
+    let report_entry = report_entry.ok_or_else(|| {
+        AgentError::Ipc(format!(
+            "every one of the {REPORT_ENTRIES} report entries of {} is held by an earlier process of robot {} that crashed (iceoryx2 0.10 does not free a crashed writer's entry): a robot id can crash at most {REPORT_ENTRIES} times in one run; start a new run",
+            report_service(args.id),
+            args.id
+        ))
+    })?;
 
     let me = Me {
         id: args.id,
@@ -449,7 +501,7 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
         vel,
     };
     let send_report = |r: Report| -> Result<(), AgentError> {
-        report_pub.send_copy(r).map_err(ipc("send report"))?;
+        report_entry.update_with_copy(r);
         match (wake, r.report_kind()) {
             // Step reports are counted on the futex page; hellos and byes
             // (rare, outside the tick's collection) stay iceoryx2 events.
@@ -484,6 +536,7 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
     // interrupts at once.
     let mut ticks_unchecked = 0u32;
     let mut near: Vec<usize> = Vec::new();
+    let mut hint = SearchHint::default();
     loop {
         let (interrupted, idle) = match &ticks {
             TickSource::Futex(w) => match w.wait_tick(seen_seq, cycle) {
@@ -591,7 +644,15 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
                     })
                 };
                 let p = nalgebra::Vector2::new(mine.pos[0], mine.pos[1]);
-                near_in_order(&snap, c, h.ordered as usize, ranked, p, &mut near)
+                near_in_order(
+                    &snap,
+                    c,
+                    h.ordered as usize,
+                    ranked,
+                    p,
+                    &mut near,
+                    &mut hint,
+                )
             }
             _ => false,
         };

@@ -109,6 +109,41 @@ fn restarted_robot_rejoins_and_the_pentagon_comes_back() {
     assert_clean(&rid);
 }
 
+/// Each crash of a robot process uses up one entry of its report
+/// blackboard (iceoryx2 keeps a crashed writer's entry taken): a robot id
+/// killed three times takes a fresh entry at each restart and still rejoins.
+#[test]
+fn a_robot_killed_three_times_rejoins_each_time() {
+    let sc = scenario("self_organize_5.toml");
+    let faults = [
+        "--kill",
+        "1@300",
+        "--restart",
+        "1@600",
+        "--kill",
+        "1@900",
+        "--restart",
+        "1@1200",
+        "--kill",
+        "1@1500",
+        "--restart",
+        "1@1800",
+    ];
+    let (m, rid) = spawn_run(&sc, &faults, "k3");
+    assert_eq!(m["trace_digest"], reference(&sc, &faults)["trace_digest"]);
+    let rejoins: Vec<u64> = m["runtime"]["rejoins"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["tick"].as_u64().unwrap())
+        .collect();
+    assert_eq!(rejoins, vec![600, 1200, 1800]);
+    assert_eq!(m["runtime"]["failures"].as_array().unwrap().len(), 3);
+    assert_eq!(m["formation"]["final_members"], 5);
+    regular_at_the_end(&m);
+    assert_clean(&rid);
+}
+
 /// Starts a coordinator waiting for robots (not spawning them).
 fn waiting_coordinator(
     scenario: &Path,
@@ -317,7 +352,20 @@ fn kill_needs_spawn_and_a_valid_schedule() {
         ),
         (
             vec!["simulate", sc, "--out", "/tmp/fpf-x", "--restart", "1@10"],
-            "never killed",
+            "not killed before tick 10",
+        ),
+        (
+            vec![
+                "simulate",
+                sc,
+                "--out",
+                "/tmp/fpf-x",
+                "--kill",
+                "1@10",
+                "--kill",
+                "1@20",
+            ],
+            "killed twice without a --restart",
         ),
     ] {
         let r = run(
