@@ -333,6 +333,10 @@ struct ReportEntry {
     _reader: Reader<ipc::Service, u32>,
 }
 
+// Every fault plan the simulator accepts can be run multi-process.
+const _: () =
+    assert!(formation::faults::MAX_RESTARTS_PER_ROBOT == ipc_types::REPORT_ENTRIES as usize - 1);
+
 impl ReportEntry {
     /// Entry `k`'s report if it was written since it was last read.
     fn take_entry(&mut self, k: usize) -> Option<Report> {
@@ -350,23 +354,32 @@ impl ReportEntry {
         (r.kind != 0).then_some(r)
     }
 
-    /// The robot's newest unread report: from its current process's entry,
+    /// The robot's next unread report: from its current process's entry,
     /// or else a hello on another entry (a new process of this robot id),
-    /// which makes that entry the current one.
+    /// which makes that entry the current one. Call it until it returns
+    /// `None`: one event or count can stand for writes to two entries (a
+    /// process that wrote and died, then its successor's hello).
     fn take(&mut self) -> Option<Report> {
         if let Some(r) = self.take_entry(self.current) {
             return Some(r);
         }
+        // Unread hellos on other entries: of processes that may since have
+        // died. The live one wins (one process per id holds the id's lock),
+        // else the last found.
         let current = self.current;
+        let mut hello: Option<(usize, Report)> = None;
         for k in (0..self.entries.len()).filter(|&k| k != current) {
             if let Some(r) = self.take_entry(k) {
-                if r.report_kind() == Some(ReportKind::Hello) {
-                    self.current = k;
-                    return Some(r);
+                if r.report_kind() == Some(ReportKind::Hello)
+                    && !hello.is_some_and(|(_, h)| process_alive(h.pid) && !process_alive(r.pid))
+                {
+                    hello = Some((k, r));
                 }
             }
         }
-        None
+        let (k, r) = hello?;
+        self.current = k;
+        Some(r)
     }
 }
 
@@ -654,14 +667,16 @@ fn process_alive(pid: u32) -> bool {
     }
 }
 
-/// Waits for a hello on robot `id`'s report service; its incarnation.
+/// Waits for a hello on robot `id`'s report service: its incarnation and
+/// pid, or why none came.
 fn wait_hello(
     ports: &mut Ports,
+    mut spawned: Option<&mut Robots>,
     id: usize,
     hash: &[u8; 32],
     until: Instant,
     stop: &crate::cli::signals::Stop,
-) -> Option<(u64, u32)> {
+) -> Result<(u64, u32), String> {
     let mut ids = Vec::new();
     while Instant::now() < until && !stop.requested() {
         let _ = ports.announce.update_connections();
@@ -669,13 +684,27 @@ fn wait_hello(
         let _ = ports
             .done
             .timed_wait(|e| ids.push(e.id.as_value()), Duration::from_millis(10));
-        if let Some(r) = ports.reports.get_mut(id)?.take() {
+        let Some(entry) = ports.reports.get_mut(id) else {
+            return Err(format!("robot {id} is outside the scenario"));
+        };
+        while let Some(r) = entry.take() {
             if r.report_kind() == Some(ReportKind::Hello) && validate_report(&r, id as u32, hash) {
-                return Some((r.incarnation, r.pid));
+                return Ok((r.incarnation, r.pid));
             }
         }
+        // A spawned robot that exited says no hello: stop waiting for it.
+        if let Some(code) = spawned.as_deref_mut().and_then(|r| r.exited(id as u32)) {
+            return Err(match code {
+                Some(c) => format!("it exited with {c} before its hello (see its message above)"),
+                None => "it was killed by a signal before its hello".into(),
+            });
+        }
     }
-    None
+    Err(if stop.requested() {
+        "the run was interrupted".into()
+    } else {
+        "no hello within the join timeout".into()
+    })
 }
 
 /// Robot ids whose nodes are dead (their process is gone).
@@ -983,7 +1012,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
             let Some(entry) = ports.reports.get_mut(id) else {
                 continue;
             };
-            if let Some(r) = entry.take() {
+            while let Some(r) = entry.take() {
                 if r.report_kind() == Some(ReportKind::Hello)
                     && validate_report(&r, id as u32, &hash)
                 {
@@ -1045,21 +1074,29 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
             }
             match wait_hello(
                 &mut ports,
+                spawned.as_mut(),
                 id,
                 &hash,
                 t + Duration::from_secs_f64(a.join_timeout_s),
                 &stop,
             ) {
-                Some((inc, pid)) => joiners.push((id, inc, pid, t)),
-                None => tracing::warn!(
+                Ok((inc, pid)) => joiners.push((id, inc, pid, t)),
+                Err(why) => tracing::warn!(
                     robot = id,
                     tick,
-                    "restarted robot did not say hello in time; not admitted"
+                    reason = %why,
+                    "restarted robot not admitted"
                 ),
             }
         }
+        let mut waiting = Vec::new();
         for (id, inc, pid, t) in joiners.drain(..) {
             if robots[id].is_some() {
+                // The hello of a new process whose predecessor is still a
+                // member: it waits until the predecessor is removed.
+                if inc != incarnation[id] {
+                    waiting.push((id, inc, pid, t));
+                }
                 continue;
             }
             let Some(seen) = last_seen[id] else {
@@ -1084,6 +1121,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                 join_s: t.elapsed().as_secs_f64(),
             });
         }
+        joiners = waiting;
         let _ = ports.announce.update_connections();
         let snap = SliceSnapshot {
             va,
@@ -1222,7 +1260,21 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                 let Some(entry) = ports.reports.get_mut(id) else {
                     continue;
                 };
-                if let Some(r) = entry.take() {
+                while let Some(r) = entry.take() {
+                    let hello = r.report_kind() == Some(ReportKind::Hello)
+                        && validate_report(&r, id as u32, &hash);
+                    if hello
+                        && r.incarnation != incarnation[id]
+                        && pending.get(id).copied().unwrap_or(false)
+                    {
+                        // A new process of a member whose old one is gone
+                        // (it holds the id's lock): admitted once the old
+                        // one is removed, which its silence brings about.
+                        if !joiners.iter().any(|j| j.0 == id && j.1 == r.incarnation) {
+                            joiners.push((id, r.incarnation, r.pid, Instant::now()));
+                        }
+                        continue;
+                    }
                     if !pending.get(id).copied().unwrap_or(false) {
                         // A robot started again with the id of a dead one.
                         if robots[id].is_none()
@@ -1302,8 +1354,8 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
             let id = *id;
             next[id] = None;
             last_seen[id] = robots[id];
-            let (kill_tick, since) = match killed_at.get(&(id as u32)) {
-                Some(&(k, at)) => (Some(k), at),
+            let (kill_tick, since) = match killed_at.remove(&(id as u32)) {
+                Some((k, at)) => (Some(k), at),
                 None => (None, t0),
             };
             let detect_ms = since.elapsed().as_secs_f64() * 1e3;

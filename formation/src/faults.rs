@@ -68,13 +68,21 @@ pub struct FaultPlan {
     pub restarts: Vec<Kill>,
 }
 
+/// How many times one robot can be restarted in a run. The multi-process
+/// runtime's limit (a robot's report blackboard has one entry per process
+/// of that id, and a crashed process's entry stays taken:
+/// `ipc_types::REPORT_ENTRIES`); the simulator keeps to it so every plan it
+/// accepts can be run multi-process.
+pub const MAX_RESTARTS_PER_ROBOT: usize = 15;
+
 impl FaultPlan {
     /// Checks the plan against a scenario: ids in range, ticks below
     /// `max_ticks`, and per robot its kills and restarts alternate, in tick
     /// order, starting with a kill: a robot is killed only while it runs, a
     /// restart comes at least two ticks after its kill (the robot is gone
     /// for at least one tick), and a robot can be killed and restarted any
-    /// number of times. Returns a message naming the bad entry.
+    /// number of times up to [`MAX_RESTARTS_PER_ROBOT`]. Returns a message
+    /// naming the bad entry.
     pub fn validate(&self, robots: usize, max_ticks: u64) -> Result<(), String> {
         validate_kills(&self.kills, robots, max_ticks)?;
         let mut events: Vec<(u32, u64, bool)> = Vec::new();
@@ -99,7 +107,18 @@ impl FaultPlan {
         // kill at its restart's tick is refused as too early.
         events.sort_unstable_by_key(|&(robot, tick, restart)| (robot, tick, !restart));
         let mut last: Option<(u32, u64, bool)> = None;
+        let mut restarts = 0;
         for &(robot, tick, restart) in &events {
+            if last.is_none_or(|p| p.0 != robot) {
+                restarts = 0;
+            }
+            restarts += usize::from(restart);
+            if restarts > MAX_RESTARTS_PER_ROBOT {
+                return Err(format!(
+                    "--restart {}: robot {robot} is restarted more than {MAX_RESTARTS_PER_ROBOT} times (the most one robot id can rejoin in a run)",
+                    Kill { robot, tick }
+                ));
+            }
             let e = Kill { robot, tick };
             let prev = last.filter(|p| p.0 == robot);
             match (prev, restart) {
@@ -264,5 +283,21 @@ mod tests {
             "outside the scenario",
         );
         refused(&[("kill", 1, 10), ("restart", 1, 100)], "max_ticks");
+        let cycles = |n: u64| {
+            let mut spec = Vec::new();
+            for k in 0..n {
+                spec.push(("kill", 1, 10 * k));
+                spec.push(("restart", 1, 10 * k + 5));
+            }
+            spec
+        };
+        assert_eq!(
+            events(&cycles(MAX_RESTARTS_PER_ROBOT as u64)).validate(5, 1000),
+            Ok(())
+        );
+        let e = events(&cycles(MAX_RESTARTS_PER_ROBOT as u64 + 1))
+            .validate(5, 1000)
+            .unwrap_err();
+        assert!(e.contains("restarted more than 15 times"), "{e}");
     }
 }

@@ -31,8 +31,8 @@ pub const REPORT_SERVICE_PREFIX: &str = "fpf/report/";
 ///
 /// More than one because iceoryx2 0.10 never frees the entry of a writer
 /// that crashed (its producer flag stays set after the dead node's cleanup):
-/// each robot process that dies without exiting uses up one entry, so a
-/// robot id can crash this many times in one run and still rejoin.
+/// each robot process that dies without exiting uses up one entry, so one
+/// robot id runs as at most this many processes in one run.
 pub const REPORT_ENTRIES: u32 = 16;
 
 /// Builds an iceoryx2 [`ServiceName`] from a string (fails for empty names, names longer than

@@ -477,9 +477,10 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
     }
     let report_entry = report_entry.ok_or_else(|| {
         AgentError::Ipc(format!(
-            "every one of the {REPORT_ENTRIES} report entries of {} is held by an earlier process of robot {} that crashed (iceoryx2 0.10 does not free a crashed writer's entry): a robot id can crash at most {REPORT_ENTRIES} times in one run; start a new run",
+            "every one of the {REPORT_ENTRIES} report entries of {} is held by an earlier process of robot {} that crashed (iceoryx2 0.10 does not free a crashed writer's entry): one robot id runs as at most {REPORT_ENTRIES} processes in one run (so it rejoins after at most {} crashes); start a new run",
             report_service(args.id),
-            args.id
+            args.id,
+            REPORT_ENTRIES - 1
         ))
     })?;
 

@@ -118,6 +118,19 @@ fn unwritable_output_is_refused_before_the_run() {
 }
 
 #[test]
+fn a_missing_scenario_is_named_once() {
+    let r = coordinator(&[
+        "simulate",
+        "/tmp/fpf-no-such-scenario.toml",
+        "--out",
+        "/tmp/x",
+    ]);
+    r.expect_code(2);
+    assert!(r.stderr.contains("/tmp/fpf-no-such-scenario.toml"), "{r}");
+    assert_eq!(r.stderr.matches("No such file").count(), 1, "{r}");
+}
+
+#[test]
 fn bad_cli_values_are_invalid_input() {
     let sc = scenario("self_organize_5.toml");
     let sc = sc.to_str().unwrap();

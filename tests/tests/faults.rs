@@ -144,6 +144,80 @@ fn a_robot_killed_three_times_rejoins_each_time() {
     assert_clean(&rid);
 }
 
+/// Each crash of a robot process keeps one entry of its report blackboard
+/// taken (iceoryx2 0.10): after 16 processes of robot 1 were SIGKILLed, each
+/// once it had joined, the 17th says why it cannot run and exits 5, and the
+/// run goes on. (`--restart` plans stop at 15 restarts per robot, so the
+/// processes are started and killed from outside here.)
+#[test]
+fn a_robot_id_runs_as_at_most_sixteen_processes_per_run() {
+    let sc = long_scenario("self_organize_5.toml", 10_000_000);
+    let out = temp_dir("k16");
+    let rid = run_id("k16");
+    let coord = waiting_coordinator(&sc, &out, &rid, &[]);
+    let others: Vec<Child> = [0, 2, 3, 4]
+        .iter()
+        .map(|&i| robot(&rid, i, "robot-agent"))
+        .collect();
+    let robot_one = |log: &Path| {
+        Command::new(bin("robot-agent"))
+            .args(["--run-id", rid.as_str(), "--id", "1"])
+            .env("RUST_LOG", "info")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::fs::File::create(log).unwrap())
+            .spawn()
+            .unwrap()
+    };
+    for k in 0..16 {
+        let log = out.join(format!("robot-1-{k}.log"));
+        let mut c = robot_one(&log);
+        // Joined: it has taken its entry and said hello on it.
+        let end = Instant::now() + Duration::from_secs(30);
+        while !std::fs::read_to_string(&log)
+            .unwrap_or_default()
+            .contains("joined")
+        {
+            assert!(Instant::now() < end, "process {k} of robot 1 did not join");
+            assert!(
+                c.try_wait().unwrap().is_none(),
+                "process {k} of robot 1 exited: {}",
+                std::fs::read_to_string(&log).unwrap_or_default()
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        c.kill().unwrap();
+        c.wait().unwrap();
+    }
+    let last = out.join("robot-1-16.log");
+    let mut c = robot_one(&last);
+    let end = Instant::now() + Duration::from_secs(60);
+    let code = loop {
+        if let Some(s) = c.try_wait().unwrap() {
+            break s.code();
+        }
+        assert!(
+            Instant::now() < end,
+            "the 17th process of robot 1 did not exit"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let said = std::fs::read_to_string(&last).unwrap();
+    assert_eq!(code, Some(5), "{said}");
+    assert!(
+        said.contains(
+            "runs as at most 16 processes in one run (so it rejoins after at most 15 crashes)"
+        ),
+        "{said}"
+    );
+    // The run goes on with the other four, and ends cleanly on SIGINT.
+    signal(coord.id(), libc::SIGINT);
+    finish(coord, "coordinator".into(), T).expect_code(130);
+    for (i, o) in others.into_iter().enumerate() {
+        finish(o, format!("robot {i}"), Duration::from_secs(60)).expect_code(0);
+    }
+    assert_clean(&rid);
+}
+
 /// Starts a coordinator waiting for robots (not spawning them).
 fn waiting_coordinator(
     scenario: &Path,
