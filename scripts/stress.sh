@@ -295,9 +295,12 @@ def run_runtime(n, scen, d, rid, timeout, tag="run", extra=(), sample=True):
                     joined_at = now
             except OSError:
                 pass
-        # Before the join (at most every 0.5 s): a fallback for runs too short
-        # to be sampled after it.
-        if joined_at is None and now - last_pre > 0.5:
+        # Before the join: a fallback for runs too short to be sampled after
+        # it (every 0.5 s; every 20 ms at N <= 64 until one sample is taken,
+        # since such a run can be over in 50 ms; listing processes that
+        # often would slow the start-up of a large N).
+        pre_every = 0.02 if (n <= 64 and pre is None) else 0.5
+        if joined_at is None and now - last_pre > pre_every:
             robots = pgrep(["-f", f"robot-agent.*--run-id {rid}( |$)"])
             if len(robots) >= n:
                 pss = [v for v in (pss_kib(r) for r in robots) if v is not None]
