@@ -518,12 +518,34 @@ pub mod signals {
     //! SIGINT/SIGTERM as a flag polled by loops, so a run ends cleanly and
     //! still writes what it recorded.
 
-    use std::sync::atomic::{AtomicI32, Ordering};
+    use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 
     static SIGNAL: AtomicI32 = AtomicI32::new(0);
+    static CHILD_EXITED: AtomicBool = AtomicBool::new(false);
 
     extern "C" fn on_signal(sig: libc::c_int) {
         SIGNAL.store(sig, Ordering::SeqCst);
+    }
+
+    extern "C" fn on_child(_: libc::c_int) {
+        CHILD_EXITED.store(true, Ordering::SeqCst);
+        ipc_types::wake::nudge_waiting_coordinator();
+    }
+
+    /// Notes every SIGCHLD (a spawned robot exited) for
+    /// [`Stop::child_exited`]. Installed without `SA_RESTART`, so the signal
+    /// also ends the coordinator's current futex or event wait at once: a
+    /// killed robot is seen when it dies, not at the end of a wait cycle.
+    pub fn watch_children() {
+        // SAFETY: the handler only stores into an atomic, which is
+        // async-signal-safe; the sigaction struct is zeroed, then filled.
+        unsafe {
+            let mut sa: libc::sigaction = std::mem::zeroed();
+            sa.sa_sigaction = on_child as *const () as libc::sighandler_t;
+            sa.sa_flags = libc::SA_NOCLDSTOP;
+            libc::sigemptyset(&mut sa.sa_mask);
+            libc::sigaction(libc::SIGCHLD, &sa, std::ptr::null_mut());
+        }
     }
 
     /// A handle on the received signal.
@@ -544,6 +566,16 @@ pub mod signals {
         /// Whether SIGINT or SIGTERM arrived.
         pub fn requested(&self) -> bool {
             SIGNAL.load(Ordering::SeqCst) != 0
+        }
+        /// Whether a SIGCHLD came since the last call (see
+        /// [`watch_children`]).
+        pub fn child_exited(&self) -> bool {
+            CHILD_EXITED.swap(false, Ordering::SeqCst)
+        }
+        /// Whether a SIGCHLD came that [`Stop::child_exited`] has not
+        /// taken yet (a wait about to start would miss its interruption).
+        pub fn child_exit_pending(&self) -> bool {
+            CHILD_EXITED.load(Ordering::SeqCst)
         }
         /// The signal number received, 0 if none.
         pub fn signal(&self) -> i32 {

@@ -486,12 +486,17 @@ fn open_ports(
     // has passed (robots waiting for this run may keep its other files).
     let _ = std::fs::remove_file(ipc_types::wake::wake_path(run));
     let wake_page = match wake {
-        Wake::Futex => Some(WakePage::create(run, capacity).map_err(|e| {
-            Failure::new(
-                exit::IPC,
-                anyhow::anyhow!("create the futex wake page: {e}"),
-            )
-        })?),
+        Wake::Futex => {
+            let page = WakePage::create(run, capacity).map_err(|e| {
+                Failure::new(
+                    exit::IPC,
+                    anyhow::anyhow!("create the futex wake page: {e}"),
+                )
+            })?;
+            // A spawned robot's SIGCHLD ends the wait for reports at once.
+            page.enable_nudge();
+            Some(page)
+        }
         Wake::Events => None,
     };
     // The announcement comes last: a robot that sees it finds every other service.
@@ -885,6 +890,9 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
     )
     .map_err(|e| Failure::new(exit::OUTPUT, e))?;
     let stop = crate::cli::signals::install();
+    if a.spawn {
+        crate::cli::signals::watch_children();
+    }
     let fd_limit = raise_fd_limit();
     tracing::debug!(fd_limit, "file descriptor limit");
     // Measured: about 6.1 descriptors per robot with the futex wake-up,
@@ -1234,7 +1242,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                 // events.
                 if now >= deadline {
                     last_pass = true;
-                } else if w.done() == done_seen {
+                } else if w.done() == done_seen && !stop.child_exit_pending() {
                     w.wait_done(done_seen, (deadline - now).min(cycle));
                 }
                 done_seen = w.done();
@@ -1248,8 +1256,8 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                     }
                 }
                 let _ = ports.done.try_wait(|e| ids.push(e.id.as_value()));
-            } else if now >= deadline {
-                last_pass = true;
+            } else if now >= deadline || stop.child_exit_pending() {
+                last_pass = now >= deadline;
                 let _ = ports.done.try_wait(|e| ids.push(e.id.as_value()));
             } else {
                 let _ = ports
@@ -1302,9 +1310,17 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                     n_pending -= 1;
                 }
             }
-            // A spawned robot that exited is failed at once (checked when
-            // the wait timed out, not on every report).
-            if let Some(r) = spawned.as_mut().filter(|_| ids.is_empty()) {
+            // A spawned robot that exited is failed at once: checked on its
+            // SIGCHLD (which also cut the wait short), and when a wait
+            // brought nothing. Checking only the latter was two wait cycles
+            // after a kill with the futex page (about 20 ms), since the
+            // first timed-out wait also brings the other robots' reports.
+            // Robots found dead here never report: `silent`.
+            let mut silent = 0;
+            if let Some(r) = spawned
+                .as_mut()
+                .filter(|_| stop.child_exited() || ids.is_empty())
+            {
                 for (id, p) in pending.iter_mut().enumerate() {
                     if *p {
                         if let Some(code) = r.exited(id as u32) {
@@ -1314,6 +1330,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                             removed.push((id, what));
                             *p = false;
                             n_pending -= 1;
+                            silent += 1;
                         }
                     }
                 }
@@ -1330,6 +1347,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                         removed.push((id, "process died".into()));
                         *p = false;
                         n_pending -= 1;
+                        silent += 1;
                     }
                 }
             }
@@ -1340,8 +1358,12 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                         removed.push((id as usize, "process died".into()));
                         pending[id as usize] = false;
                         n_pending -= 1;
+                        silent += 1;
                     }
                 }
+            }
+            if let Some(w) = ports.wake.as_ref().filter(|_| silent > 0) {
+                w.lower_expected(silent);
             }
         }
         latencies.push(t0.elapsed().as_secs_f64() * 1e6);

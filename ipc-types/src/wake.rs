@@ -47,7 +47,7 @@ use crate::run::{shm_prefix, RunId, SHM_DIR};
 use std::ffi::CString;
 use std::io;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicPtr, AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 
 /// The first 8 bytes of a wake page: `FPFWAKE` and the layout version.
@@ -266,6 +266,17 @@ impl WakePage {
         h.done.0.store(0, Ordering::Release);
     }
 
+    /// Coordinator: `n` of this tick's expected robots will not report
+    /// (their processes died), so the last of the others wakes it. Without
+    /// this the coordinator slept out its wait cycle after the others had
+    /// all reported (about 10 ms of every kill's `detect_ms`).
+    pub fn lower_expected(&self, n: u32) {
+        let e = &self.header().expect.0;
+        let _ = e.fetch_update(Ordering::AcqRel, Ordering::Acquire, |v| {
+            Some(v.saturating_sub(n))
+        });
+    }
+
     /// Coordinator: announces a new snapshot to every robot with one
     /// syscall. Returns how many waiting robots the kernel woke.
     pub fn broadcast(&self) -> u32 {
@@ -329,8 +340,48 @@ impl WakePage {
     }
 }
 
+/// The done counter [`nudge_waiting_coordinator`] bumps (null: none).
+static NUDGE: AtomicPtr<AtomicU32> = AtomicPtr::new(std::ptr::null_mut());
+
+impl WakePage {
+    /// Coordinator: lets [`nudge_waiting_coordinator`] end this page's
+    /// [`WakePage::wait_done`] from a signal handler, until the page is
+    /// dropped.
+    pub fn enable_nudge(&self) {
+        let done = &self.header().done.0 as *const AtomicU32 as *mut AtomicU32;
+        NUDGE.store(done, Ordering::SeqCst);
+    }
+}
+
+/// Ends the coordinator's current or next [`WakePage::wait_done`] at once
+/// (async-signal-safe: one atomic add and one `FUTEX_WAKE`): for a SIGCHLD
+/// handler, so a robot that dies is seen when it dies. A flag set by the
+/// handler alone would miss a signal that lands between the coordinator's
+/// last look at the flag and its futex wait, which then sleeps a whole
+/// cycle; the bumped counter makes that wait return at once. To the
+/// protocol this is one more spurious wake-up (see the module docs). Does
+/// nothing unless [`WakePage::enable_nudge`] was called.
+pub fn nudge_waiting_coordinator() {
+    let p = NUDGE.load(Ordering::SeqCst);
+    if !p.is_null() {
+        // SAFETY: a non-null NUDGE points into a live page: Drop clears it
+        // before unmapping, on the coordinator's one thread, which is also
+        // the thread a handler interrupts.
+        let done = unsafe { &*p };
+        done.fetch_add(1, Ordering::AcqRel);
+        futex_wake(done, 1);
+    }
+}
+
 impl Drop for WakePage {
     fn drop(&mut self) {
+        let done = &self.header().done.0 as *const AtomicU32 as *mut AtomicU32;
+        let _ = NUDGE.compare_exchange(
+            done,
+            std::ptr::null_mut(),
+            Ordering::SeqCst,
+            Ordering::SeqCst,
+        );
         // SAFETY: base/len are the live mapping made in create/open.
         unsafe { libc::munmap(self.base.cast(), self.len) };
         if self.owner {
@@ -437,6 +488,41 @@ mod tests {
         drop(p);
         assert!(!wake_path(&r).exists(), "the coordinator unlinks");
         assert!(matches!(WakePage::open(&r), Err(WakeError::Io { .. })));
+    }
+
+    /// The last report of the robots still expected wakes the coordinator
+    /// once it lowered the count for a robot that died; and a nudge (what
+    /// the SIGCHLD handler calls) ends a wait at once.
+    #[test]
+    fn fewer_expected_reports_and_a_nudge_end_the_wait() {
+        let r = run("d");
+        let coord = Arc::new(WakePage::create(&r, 3).expect("create"));
+        let robot = WakePage::open(&r).expect("open");
+        coord.begin_tick(3);
+        robot.report_done(0);
+        robot.report_done(1);
+        // Robot 2 died: without the lowered count nobody would wake the
+        // coordinator before its timeout.
+        coord.lower_expected(1);
+        let waiter = {
+            let c = Arc::clone(&coord);
+            std::thread::spawn(move || c.wait_done(2, Duration::from_secs(30)))
+        };
+        std::thread::sleep(Duration::from_millis(50));
+        robot.report_done(0);
+        assert_eq!(waiter.join().expect("waiter"), 3);
+        // A nudge without a registered page does nothing; with one, it
+        // moves the counter, so a wait on the old value returns at once.
+        nudge_waiting_coordinator();
+        assert_eq!(coord.done(), 3);
+        coord.enable_nudge();
+        nudge_waiting_coordinator();
+        assert_eq!(coord.done(), 4);
+        assert_eq!(coord.wait_done(3, Duration::from_secs(30)), 4);
+        drop(robot);
+        drop(coord);
+        // Dropped: the nudge is off again (it would touch unmapped memory).
+        nudge_waiting_coordinator();
     }
 
     #[test]
