@@ -1061,8 +1061,13 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
     let mut pending = vec![false; capacity];
     let mut removed: Vec<(usize, String)> = Vec::new();
     let reach = Reach::new(&model, capacity);
-    // Short waits while spawned children may die, so a death is seen fast.
-    let cycle = Duration::from_millis(if spawned.is_some() { 10 } else { 100 });
+    // The longest wait for reports before the coordinator looks for dead
+    // robots. Spawned ones are also seen at once by their SIGCHLD; robots
+    // started by someone else are checked through /proc only after a wait
+    // that ran out (and from 20 ms into the tick), so a short cycle costs
+    // nothing while every robot reports in time. (It was 100 ms for those,
+    // the figure their detection took.)
+    let cycle = Duration::from_millis(10);
     let mut last_seen: Vec<Option<AgentState>> = vec![None; capacity];
     let mut joiners: Vec<(usize, u64, u32, Instant)> = Vec::new();
     let mut rejoins: Vec<Rejoin> = Vec::new();
@@ -1229,12 +1234,15 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
         let mut liveness_checked = spawned.is_some();
         let mut last_pass = false;
         let mut done_seen = 0;
+        // Members found dead during this tick's collection.
+        let mut silent_total = 0usize;
         while n_pending > 0 && !last_pass {
             let now = Instant::now();
             if stop.requested() {
                 break 'run StopReason::Interrupted;
             }
             ids.clear();
+            let mut cycle_ran_out = false;
             if let Some(w) = &ports.wake {
                 // Futex page: sleep until the last robot's report (or the
                 // cycle), then read from the robots whose report count
@@ -1243,7 +1251,10 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                 if now >= deadline {
                     last_pass = true;
                 } else if w.done() == done_seen && !stop.child_exit_pending() {
-                    w.wait_done(done_seen, (deadline - now).min(cycle));
+                    let done = w.wait_done(done_seen, (deadline - now).min(cycle));
+                    // Woken without the expected count: the cycle ran out
+                    // (or a nudge came), so some member is silent.
+                    cycle_ran_out = (done as usize) < members.saturating_sub(silent_total);
                 }
                 done_seen = w.done();
                 for (id, p) in pending.iter().enumerate() {
@@ -1338,7 +1349,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
             // Robots started by someone else: one liveness check half-way to the deadline.
             // Robots on this host: a vanished (or zombie) process is dead now.
             if spawned.is_none()
-                && ids.is_empty()
+                && (ids.is_empty() || cycle_ran_out)
                 && n_pending > 0
                 && t0.elapsed() >= Duration::from_millis(20)
             {
@@ -1363,8 +1374,9 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                 }
             }
             if let Some(w) = ports.wake.as_ref().filter(|_| silent > 0) {
-                w.lower_expected(silent);
+                w.lower_expected(silent as u32);
             }
+            silent_total += silent;
         }
         latencies.push(t0.elapsed().as_secs_f64() * 1e6);
         for (id, p) in pending.iter().enumerate() {
