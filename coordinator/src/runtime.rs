@@ -288,22 +288,6 @@ fn live_nodes(run: &RunId) -> Vec<String> {
     out
 }
 
-/// Removes the resources of every dead node of the run.
-fn cleanup_dead(run: &RunId) -> usize {
-    let mut dead = Vec::new();
-    let _ = Node::<ipc::Service>::list(&run_config(run), |s| {
-        if let NodeState::Dead(v) = s {
-            dead.push(v);
-        }
-        CallbackProgression::Continue
-    });
-    let n = dead.len();
-    for d in dead {
-        let _ = d.try_remove_stale_resources();
-    }
-    n
-}
-
 struct Ports {
     snap_pub: Publisher<ipc::Service, [RobotSlot], SnapshotHeader>,
     tick: Notifier<ipc::Service>,
@@ -925,7 +909,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
             ),
         ));
     }
-    let stale = cleanup_dead(&run);
+    let stale = ipc_types::remove_dead_nodes(&run);
     let removed = if alive.is_empty() {
         remove_run_leftovers(&run).unwrap_or(0)
     } else {
@@ -1407,7 +1391,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
         if !removed.is_empty() {
             // What the dead processes left in shared memory goes now, so a
             // restarted robot of the same id finds its service free.
-            let n = cleanup_dead(&run);
+            let n = ipc_types::remove_dead_nodes(&run);
             tracing::debug!(dead_nodes = n, "cleaned up dead nodes");
         }
         va = step_virtual_agent(&model, &snap);

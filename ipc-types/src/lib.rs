@@ -23,8 +23,8 @@ pub use names::{
     REPORT_SERVICE_PREFIX, SNAPSHOT_SERVICE, TICK_EVENT,
 };
 pub use run::{
-    list_run_leftovers, node_builder, remove_run_leftovers, run_config, run_root_path, shm_prefix,
-    RunId, RunIdError, RUN_ID_MAX_LEN, RUN_ROOT_BASE, SHM_DIR,
+    list_run_leftovers, node_builder, remove_dead_nodes, remove_run_leftovers, run_config,
+    run_root_path, shm_prefix, RunId, RunIdError, RUN_ID_MAX_LEN, RUN_ROOT_BASE, SHM_DIR,
 };
 pub use wire::{
     AnnounceHeader, Report, ReportKind, RobotSlot, SlotStatus, SnapshotHeader, SnapshotKind,

@@ -178,6 +178,25 @@ pub fn node_builder(run: &RunId) -> NodeBuilder {
     NodeBuilder::new().config(&run_config(run))
 }
 
+/// Removes what the run's dead nodes (processes that died without
+/// cleaning up) left in shared memory; how many dead nodes there were.
+pub fn remove_dead_nodes(run: &RunId) -> usize {
+    use iceoryx2::node::{Node, NodeState};
+    use iceoryx2::prelude::{ipc, CallbackProgression};
+    let mut dead = Vec::new();
+    let _ = Node::<ipc::Service>::list(&run_config(run), |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    });
+    let n = dead.len();
+    for d in dead {
+        let _ = d.try_remove_stale_resources();
+    }
+    n
+}
+
 fn shm_entries(run: &RunId) -> io::Result<Vec<PathBuf>> {
     let prefix = shm_prefix(run);
     let mut out = Vec::new();

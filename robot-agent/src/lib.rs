@@ -229,22 +229,6 @@ pub fn run_with(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError>
     result
 }
 
-/// Removes the resources of the run's dead nodes; how many there were.
-fn remove_dead_nodes(run: &RunId) -> usize {
-    let mut dead = Vec::new();
-    let _ = Node::<ipc::Service>::list(&run_config(run), |state| {
-        if let NodeState::Dead(view) = state {
-            dead.push(view);
-        }
-        CallbackProgression::Continue
-    });
-    let n = dead.len();
-    for d in dead {
-        let _ = d.try_remove_stale_resources();
-    }
-    n
-}
-
 fn any_live_node(run: &RunId) -> bool {
     let mut alive = false;
     let _ = Node::<ipc::Service>::list(&run_config(run), |state| {
@@ -453,7 +437,7 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
             // lock, so the writer there is a dead incarnation's whose node
             // nobody has cleaned up yet (a fast restart from outside).
             Err(WriterCreateError::ExceedsMaxSupportedWriters) if Instant::now() < deadline => {
-                let removed = remove_dead_nodes(&run);
+                let removed = ipc_types::remove_dead_nodes(&run);
                 tracing::debug!(removed, "report writer taken by a dead incarnation");
                 if node.wait(pause).is_err() {
                     return Err(AgentError::Terminated);
