@@ -1218,8 +1218,6 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
         let mut liveness_checked = spawned.is_some();
         let mut last_pass = false;
         let mut done_seen = 0;
-        // Members found dead during this tick's collection.
-        let mut silent_total = 0usize;
         while n_pending > 0 && !last_pass {
             let now = Instant::now();
             if stop.requested() {
@@ -1235,10 +1233,16 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                 if now >= deadline {
                     last_pass = true;
                 } else if w.done() == done_seen && !stop.child_exit_pending() {
-                    let done = w.wait_done(done_seen, (deadline - now).min(cycle));
-                    // Woken without the expected count: the cycle ran out
-                    // (or a nudge came), so some member is silent.
-                    cycle_ran_out = (done as usize) < members.saturating_sub(silent_total);
+                    // SIGCHLD is let in only here: a pending one runs its
+                    // handler as it is unblocked, and its nudge makes the
+                    // wait return at once.
+                    let done = crate::cli::signals::children_unblocked(|| {
+                        w.wait_done(done_seen, (deadline - now).min(cycle))
+                    });
+                    // A whole cycle without any report: some member is
+                    // silent (a tick that is merely slow keeps moving the
+                    // count, and is not scanned).
+                    cycle_ran_out = done == done_seen;
                 }
                 done_seen = w.done();
                 for (id, p) in pending.iter().enumerate() {
@@ -1255,9 +1259,15 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                 last_pass = now >= deadline;
                 let _ = ports.done.try_wait(|e| ids.push(e.id.as_value()));
             } else {
-                let _ = ports
-                    .done
-                    .timed_wait(|e| ids.push(e.id.as_value()), (deadline - now).min(cycle));
+                // No nudge reaches an iceoryx2 event wait: a SIGCHLD that
+                // lands between this check and the wait costs up to a cycle.
+                crate::cli::signals::children_unblocked(|| {
+                    if !stop.child_exit_pending() {
+                        let _ = ports
+                            .done
+                            .timed_wait(|e| ids.push(e.id.as_value()), (deadline - now).min(cycle));
+                    }
+                });
             }
             for &id in &ids {
                 let Some(entry) = ports.reports.get_mut(id) else {
@@ -1311,7 +1321,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
             // after a kill with the futex page (about 20 ms), since the
             // first timed-out wait also brings the other robots' reports.
             // Robots found dead here never report: `silent`.
-            let mut silent = 0;
+            let mut silent = 0u32;
             if let Some(r) = spawned
                 .as_mut()
                 .filter(|_| stop.child_exited() || ids.is_empty())
@@ -1358,9 +1368,8 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                 }
             }
             if let Some(w) = ports.wake.as_ref().filter(|_| silent > 0) {
-                w.lower_expected(silent as u32);
+                w.lower_expected(silent);
             }
-            silent_total += silent;
         }
         latencies.push(t0.elapsed().as_secs_f64() * 1e6);
         for (id, p) in pending.iter().enumerate() {
