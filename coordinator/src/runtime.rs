@@ -1276,27 +1276,17 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                 while let Some(r) = entry.take() {
                     let hello = r.report_kind() == Some(ReportKind::Hello)
                         && validate_report(&r, id as u32, &hash);
-                    if hello
-                        && r.incarnation != incarnation[id]
-                        && pending.get(id).copied().unwrap_or(false)
-                    {
-                        // A new process of a member whose old one is gone
-                        // (it holds the id's lock): admitted once the old
-                        // one is removed, which its silence brings about.
+                    if hello && r.incarnation != incarnation[id] {
+                        // A new process of this id: of a dead robot, or of
+                        // a member whose old process is gone (the new one
+                        // holds the id's lock), admitted once the old one
+                        // is removed, which its silence brings about.
                         if !joiners.iter().any(|j| j.0 == id && j.1 == r.incarnation) {
                             joiners.push((id, r.incarnation, r.pid, Instant::now()));
                         }
                         continue;
                     }
                     if !pending.get(id).copied().unwrap_or(false) {
-                        // A robot started again with the id of a dead one.
-                        if robots[id].is_none()
-                            && r.report_kind() == Some(ReportKind::Hello)
-                            && validate_report(&r, id as u32, &hash)
-                            && !joiners.iter().any(|j| j.0 == id && j.1 == r.incarnation)
-                        {
-                            joiners.push((id, r.incarnation, r.pid, Instant::now()));
-                        }
                         continue;
                     }
                     match check_report(&r, id, tick, incarnation[id], &hash, robots[id], va, &reach)
@@ -1313,6 +1303,15 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                     }
                     pending[id] = false;
                     n_pending -= 1;
+                    // With the futex page a hello always comes with its own
+                    // event, which puts the id in `ids` again: the drain can
+                    // stop here, sparing a look at the 15 other entries of
+                    // every robot every tick. An iceoryx2 event merges a
+                    // step's and a hello's notifications into one, so the
+                    // events path drains on.
+                    if ports.wake.is_some() {
+                        break;
+                    }
                 }
             }
             // A spawned robot that exited is failed at once: checked on its
