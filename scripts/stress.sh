@@ -9,6 +9,11 @@
 # For every N: the stress scenario (scenarios/stress/gen.py N TICKS: a ring of
 # N robots ~0.25 m apart in an obstacle field, never settling), then
 #   1. the wake-up floor (target/release/wakeup-floor, pipe and futex),
+#      and the step floor on the same scenario (futex_step: the futex floor
+#      with every child computing its robot's real step from a shared
+#      snapshot, checked bit for bit against the reference; what one
+#      process per robot costs with this math and the cheapest transport,
+#      so the best any multi-process runtime could do here),
 #   2. the single-process reference simulator (coordinator simulate),
 #   3. the multi-process runtime (coordinator run --spawn --no-trace --json),
 #      robots woken by the futex broadcast (--wake futex, the default),
@@ -430,11 +435,13 @@ for n in ns:
            "ticks_per_second_overall": None, "wake": None,
            "events": None, "futex_gain_over_events": None,
            "tick_latency_us": None, "reference_ticks_per_second": None,
-           "floor_ticks_per_second": {"pipe": None, "futex": None},
-           "floor_tick_latency_us": {"pipe": None, "futex": None},
+           "floor_ticks_per_second": {"pipe": None, "futex": None, "futex_step": None},
+           "floor_tick_latency_us": {"pipe": None, "futex": None, "futex_step": None},
            "ratio_to_reference": None,
-           "ratio_to_floor": {"pipe": None, "futex": None},
+           "ratio_to_floor": {"pipe": None, "futex": None, "futex_step": None},
            "multi_tick_over_reference_tick": None,
+           "step_floor_over_futex_floor": None,
+           "step_floor_tick_over_reference_tick": None,
            "startup_s": None, "robot_pss_kib": None, "coordinator_fds": None,
            "detect_ms": None, "detect_ms_note": None, "fault": None,
            "digest_match": None, "digest": None, "reference_digest": None,
@@ -456,10 +463,10 @@ for n in ns:
 
     # 1. The wake-up floor.
     log(f"N={n}: wake-up floor")
-    code, o, e = run_cmd([floor, "--robots", str(n), "--ticks", str(ticks), "--json"], timeout)
+    code, o, e = run_cmd([floor, "--robots", str(n), "--ticks", str(ticks), "--json", "--scenario", scen], timeout)
     if code == 0:
         fl = json.loads(o)
-        for v in ("pipe", "futex"):
+        for v in ("pipe", "futex", "futex_step"):
             row["floor_ticks_per_second"][v] = fl["floor_ticks_per_second"].get(v)
             lat = fl["variants"][v]["tick_latency_us"]
             row["floor_tick_latency_us"][v] = {"p50": lat["p50"], "p99": lat["p99"]}
@@ -549,8 +556,11 @@ for n in ns:
     tps = row["ticks_per_second"]
     row["ratio_to_reference"] = ratio(tps, row["reference_ticks_per_second"])
     row["multi_tick_over_reference_tick"] = ratio(row["reference_ticks_per_second"], tps)
-    for v in ("pipe", "futex"):
+    for v in ("pipe", "futex", "futex_step"):
         row["ratio_to_floor"][v] = ratio(tps, row["floor_ticks_per_second"][v])
+    fts = row["floor_ticks_per_second"]
+    row["step_floor_over_futex_floor"] = ratio(fts["futex_step"], fts["futex"])
+    row["step_floor_tick_over_reference_tick"] = ratio(row["reference_ticks_per_second"], fts["futex_step"])
     if not reasons and row["digest_match"]:
         row["status"] = "ok"
     else:
@@ -567,7 +577,7 @@ def fmt(v, spec):
     return "-" if v is None else format(v, spec)
 
 
-hdr = f"{'N':>5} {'status':>6} {'ticks/s':>9} {'events':>8} {'p50 us':>9} {'p99 us':>9} {'ref t/s':>9} {'pipe t/s':>9} {'futex t/s':>9} {'/ref':>6} {'/futex':>6} {'start s':>7} {'PSS med/max KiB':>16} {'fds':>6} {'detect ms':>9} digest"
+hdr = f"{'N':>5} {'status':>6} {'ticks/s':>9} {'events':>8} {'p50 us':>9} {'p99 us':>9} {'ref t/s':>9} {'pipe t/s':>9} {'futex t/s':>9} {'step t/s':>9} {'/ref':>6} {'/futex':>6} {'/step':>6} {'start s':>7} {'PSS med/max KiB':>16} {'fds':>6} {'detect ms':>9} digest"
 print(hdr)
 for r in rows:
     lat = r["tick_latency_us"] or {}
@@ -578,7 +588,9 @@ for r in rows:
     print(f"{r['robots']:>5} {r['status']:>6} {fmt(r['ticks_per_second'], '.1f'):>9} {fmt(ev_tps, '.1f'):>8} {fmt(lat.get('p50'), '.0f'):>9} "
           f"{fmt(lat.get('p99'), '.0f'):>9} {fmt(r['reference_ticks_per_second'], '.1f'):>9} "
           f"{fmt(r['floor_ticks_per_second']['pipe'], '.1f'):>9} {fmt(r['floor_ticks_per_second']['futex'], '.1f'):>9} "
+          f"{fmt(r['floor_ticks_per_second']['futex_step'], '.1f'):>9} "
           f"{fmt(r['ratio_to_reference'], '.2f'):>6} {fmt(r['ratio_to_floor']['futex'], '.2f'):>6} "
+          f"{fmt(r['ratio_to_floor']['futex_step'], '.2f'):>6} "
           f"{fmt(r['startup_s'], '.2f'):>7} {pss_s:>16} {fmt(r['coordinator_fds'], 'd'):>6} {fmt(r['detect_ms'], '.1f'):>9} {dm}")
     if r["status"] != "ok":
         print(f"      failed: {r['reason']}")

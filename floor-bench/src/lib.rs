@@ -14,6 +14,10 @@
 //!   is woken by one `FUTEX_WAKE` with `INT_MAX`; each child atomically
 //!   increments a done counter, and the last one wakes the parent with a futex
 //!   wake on the done word.
+//! * [`Variant::FutexStep`]: the futex variant with the real work, each
+//!   child computing its robot's step of a scenario (see [`step`]'s module
+//!   docs): what one process per robot costs with this math and the
+//!   cheapest transport.
 //!
 //! Children are plain `fork`ed copies that only make async-signal-safe
 //! syscalls (read, write, futex, prctl, `_exit`), so forking from a
@@ -29,6 +33,8 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+mod step;
+
 /// How the parent wakes the children.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -37,6 +43,10 @@ pub enum Variant {
     Pipe,
     /// One futex broadcast per tick; answers through a shared done counter.
     Futex,
+    /// [`Variant::Futex`] with every child computing its robot's step of
+    /// [`Config::scenario`] from a shared snapshot.
+    #[serde(rename = "futex_step")]
+    FutexStep,
 }
 
 impl Variant {
@@ -45,6 +55,7 @@ impl Variant {
         match self {
             Variant::Pipe => "pipe",
             Variant::Futex => "futex",
+            Variant::FutexStep => "futex_step",
         }
     }
 }
@@ -62,6 +73,9 @@ pub struct Config {
     pub window: usize,
     /// Longest wait for all answers of one tick before the run fails.
     pub tick_timeout: Duration,
+    /// The scenario [`Variant::FutexStep`] steps (its `robots.count` must
+    /// be `robots`); unused by the other variants.
+    pub scenario: Option<formation::Scenario>,
 }
 
 impl Config {
@@ -74,6 +88,7 @@ impl Config {
             warmup: (ticks / 10).max(5),
             window: 50,
             tick_timeout: Duration::from_secs(10),
+            scenario: None,
         }
     }
 }
@@ -202,6 +217,13 @@ pub fn run(variant: Variant, cfg: &Config) -> io::Result<Report> {
     match variant {
         Variant::Pipe => run_pipe(cfg),
         Variant::Futex => run_futex(cfg),
+        Variant::FutexStep => match &cfg.scenario {
+            Some(s) => step::run_step(cfg, s),
+            None => Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "the futex_step variant needs a scenario (--scenario FILE)",
+            )),
+        },
     }
 }
 
@@ -214,7 +236,7 @@ fn errno() -> i32 {
     unsafe { *libc::__errno_location() }
 }
 
-fn timeout_err(what: &str) -> io::Error {
+pub(crate) fn timeout_err(what: &str) -> io::Error {
     io::Error::new(io::ErrorKind::TimedOut, what.to_string())
 }
 
@@ -238,7 +260,7 @@ fn child_prologue(parent: libc::pid_t) {
 
 /// Forks one child that runs `body` (which should not return, and may only
 /// make async-signal-safe calls); a child whose body returns exits 3.
-fn spawn(children: &mut Children, body: impl FnOnce()) -> io::Result<()> {
+pub(crate) fn spawn(children: &mut Children, body: impl FnOnce()) -> io::Result<()> {
     // SAFETY: getpid has no preconditions.
     let parent = unsafe { libc::getpid() };
     // SAFETY: the child only makes async-signal-safe syscalls, then _exit.
@@ -375,7 +397,7 @@ fn run_pipe(cfg: &Config) -> io::Result<Report> {
 
 /// The shared words of the futex variant, each on its own cache line.
 #[repr(C, align(64))]
-struct Line(AtomicU32);
+pub(crate) struct Line(pub(crate) AtomicU32);
 
 #[repr(C)]
 struct Shared {
@@ -384,13 +406,13 @@ struct Shared {
     quit: Line,
 }
 
-struct Mapping {
-    ptr: *mut libc::c_void,
+pub(crate) struct Mapping {
+    pub(crate) ptr: *mut libc::c_void,
     len: usize,
 }
 
 impl Mapping {
-    fn shared_anonymous(len: usize) -> io::Result<Self> {
+    pub(crate) fn shared_anonymous(len: usize) -> io::Result<Self> {
         // SAFETY: an anonymous shared mapping; checked for MAP_FAILED.
         let ptr = unsafe {
             libc::mmap(
@@ -418,7 +440,7 @@ impl Drop for Mapping {
     }
 }
 
-fn futex_wait(word: &AtomicU32, expected: u32, timeout: Option<Duration>) {
+pub(crate) fn futex_wait(word: &AtomicU32, expected: u32, timeout: Option<Duration>) {
     let ts = timeout.map(|d| libc::timespec {
         tv_sec: d.as_secs() as libc::time_t,
         tv_nsec: d.subsec_nanos() as libc::c_long,
@@ -441,7 +463,7 @@ fn futex_wait(word: &AtomicU32, expected: u32, timeout: Option<Duration>) {
     }
 }
 
-fn futex_wake(word: &AtomicU32, count: i32) -> i64 {
+pub(crate) fn futex_wake(word: &AtomicU32, count: i32) -> i64 {
     // SAFETY: FUTEX_WAKE on a valid aligned u32.
     unsafe {
         libc::syscall(
@@ -520,11 +542,11 @@ fn run_futex(cfg: &Config) -> io::Result<Report> {
     Ok(stats.report(Variant::Futex, cfg, spawn_s))
 }
 
-struct Stats {
+pub(crate) struct Stats {
     latencies: Vec<Duration>,
 }
 
-fn measure(cfg: &Config, mut tick: impl FnMut() -> io::Result<()>) -> io::Result<Stats> {
+pub(crate) fn measure(cfg: &Config, mut tick: impl FnMut() -> io::Result<()>) -> io::Result<Stats> {
     for _ in 0..cfg.warmup {
         tick()?;
     }
@@ -561,7 +583,7 @@ pub fn windowed_rate(latencies_s: &[f64], window: usize) -> (f64, usize) {
 }
 
 impl Stats {
-    fn report(&self, variant: Variant, cfg: &Config, spawn_s: f64) -> Report {
+    pub(crate) fn report(&self, variant: Variant, cfg: &Config, spawn_s: f64) -> Report {
         let secs: Vec<f64> = self.latencies.iter().map(Duration::as_secs_f64).collect();
         let (tps, windows) = windowed_rate(&secs, cfg.window);
         let mut us: Vec<f64> = secs.iter().map(|s| s * 1e6).collect();

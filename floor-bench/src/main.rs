@@ -1,6 +1,10 @@
 //! `wakeup-floor`: measures the machine's wake-up floor (N child processes
 //! woken once per tick and collected, no work), by one pipe write per robot
-//! and by one futex broadcast.
+//! and by one futex broadcast; with `--scenario`, also the step floor
+//! (the futex variant with every child computing its robot's real step).
+//!
+//! Exit codes: 0 success, 1 a variant failed (the message says which and
+//! why), 2 bad arguments.
 
 use std::collections::BTreeMap;
 use std::process::ExitCode;
@@ -13,6 +17,9 @@ use floor_bench::{run, Config, Report, Variant};
 enum Which {
     Pipe,
     Futex,
+    /// The step floor alone (needs --scenario).
+    FutexStep,
+    /// Pipe and futex; with --scenario also the step floor.
     Both,
 }
 
@@ -26,6 +33,10 @@ struct Args {
     /// Measured ticks per variant (after the warm-up).
     #[arg(long, default_value_t = 500)]
     ticks: usize,
+    /// The scenario the step floor steps (its robots.count must equal
+    /// --robots); adds the futex_step variant to --variant both.
+    #[arg(long)]
+    scenario: Option<std::path::PathBuf>,
     /// Which variant(s) to run.
     #[arg(long, value_enum, default_value_t = Which::Both)]
     variant: Which,
@@ -51,10 +62,25 @@ fn main() -> ExitCode {
         cfg.warmup = w;
     }
     cfg.tick_timeout = Duration::from_millis(args.tick_timeout_ms);
-    let variants: &[Variant] = match args.variant {
-        Which::Pipe => &[Variant::Pipe],
-        Which::Futex => &[Variant::Futex],
-        Which::Both => &[Variant::Pipe, Variant::Futex],
+    if let Some(path) = &args.scenario {
+        match formation::Scenario::load(path) {
+            Ok(s) => cfg.scenario = Some(s),
+            Err(e) => {
+                eprintln!("wakeup-floor: --scenario: {e}");
+                return ExitCode::from(2);
+            }
+        }
+    }
+    let variants: &[Variant] = match (args.variant, cfg.scenario.is_some()) {
+        (Which::Pipe, _) => &[Variant::Pipe],
+        (Which::Futex, _) => &[Variant::Futex],
+        (Which::FutexStep, true) => &[Variant::FutexStep],
+        (Which::FutexStep, false) => {
+            eprintln!("wakeup-floor: --variant futex-step needs --scenario FILE");
+            return ExitCode::from(2);
+        }
+        (Which::Both, false) => &[Variant::Pipe, Variant::Futex],
+        (Which::Both, true) => &[Variant::Pipe, Variant::Futex, Variant::FutexStep],
     };
     let mut reports: BTreeMap<&'static str, Report> = BTreeMap::new();
     for &v in variants {

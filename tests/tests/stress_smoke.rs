@@ -40,6 +40,16 @@ fn stress_script_smoke_run_reports_matching_rows() {
             row["floor_ticks_per_second"]["pipe"].as_f64().unwrap() > 0.0,
             "{row:#}"
         );
+        // The step floor ran and matched the reference bit for bit (the
+        // floor binary fails otherwise, and the row with it).
+        assert!(
+            row["floor_ticks_per_second"]["futex_step"]
+                .as_f64()
+                .unwrap()
+                > 0.0,
+            "{row:#}"
+        );
+        assert!(row["ratio_to_floor"]["futex_step"].as_f64().unwrap() > 0.0);
         assert!(row["machine"]["nproc"].as_u64().unwrap() > 0, "{row:#}");
         assert_eq!(row["shm_leftovers"], 0, "{row:#}");
     }

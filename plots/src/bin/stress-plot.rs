@@ -7,7 +7,8 @@
 //!
 //! Writes `OUT_STEM.svg` and `OUT_STEM.png`: log-log, one curve each for the
 //! multi-process runtime, the single-process reference and the wake-up floor
-//! (pipe and futex). A runtime point of a failed row (exit code, digest) is
+//! (pipe and futex), and the step floor (the futex floor with every robot
+//! computing its real step: the best a multi-process runtime could do). A runtime point of a failed row (exit code, digest) is
 //! drawn hollow. The title names the machine (the rows' `machine` object).
 //!
 //! Exit codes: 0 success, 1 the figure could not be made, 2 bad arguments.
@@ -86,6 +87,13 @@ fn load(path: &Path) -> Result<Data, String> {
             points: vec![],
         },
         Curve {
+            name: "step floor (futex + the real step)",
+            colour: RGBColor(214, 39, 40),
+            dashed: true,
+            marker: Marker::Square,
+            points: vec![],
+        },
+        Curve {
             name: "wake-up floor, futex",
             colour: RGBColor(44, 160, 44),
             dashed: true,
@@ -116,6 +124,7 @@ fn load(path: &Path) -> Result<Data, String> {
             num(&row["ticks_per_second"]),
             num(&row["events"]["ticks_per_second"]),
             num(&row["reference_ticks_per_second"]),
+            num(&row["floor_ticks_per_second"]["futex_step"]),
             num(&row["floor_ticks_per_second"]["futex"]),
             num(&row["floor_ticks_per_second"]["pipe"]),
         ];
