@@ -147,6 +147,9 @@ pub struct Model {
     /// 1e-9 of it, so rounding can never skip an obstacle within range):
     /// a robot outside it feels exactly zero from that obstacle.
     pub(crate) obstacle_reach: Vec<[f64; 4]>,
+    /// The obstacles whose reach box meets each cell of a grid, so a robot
+    /// checks a few boxes instead of all (empty without a cut-off).
+    pub(crate) obstacle_grid: ObstacleGrid,
     /// Robot velocity damping `c`.
     pub damping: f64,
     /// What the damping is relative to.
@@ -235,8 +238,14 @@ impl Model {
         let mut obstacles = Vector2::zeros();
         if self.obstacle_reach.len() == self.obstacles.len() {
             // With a cut-off: obstacles out of reach add +0.0, a no-op
-            // (see `robot_forces_among`), so skipping them is exact.
-            for (o, b) in self.obstacles.iter().zip(&self.obstacle_reach) {
+            // (see `robot_forces_among`), so skipping them is exact. The
+            // grid lists, ascending, every obstacle whose reach box can
+            // hold `q`: the same obstacles in the same order as a scan.
+            for &k in self.obstacle_grid.candidates(q) {
+                let (o, b) = (
+                    &self.obstacles[k as usize],
+                    &self.obstacle_reach[k as usize],
+                );
                 if q.x >= b[0] && q.y >= b[1] && q.x <= b[2] && q.y <= b[3] {
                     obstacles += o.force(&self.obstacle_repulsion, q);
                 }
@@ -493,6 +502,144 @@ impl NeighbourGrid {
     }
 }
 
+/// A uniform grid over the obstacles' reach boxes (each obstacle's
+/// bounding box grown by the obstacle cut-off): cell `c` lists, in
+/// ascending order, every obstacle whose box meets the cell. A robot reads
+/// its own cell's list and checks only those boxes.
+///
+/// Exact: cells are `floor((v - origin) / cell)` per axis, and correctly
+/// rounded subtraction and division never reverse an order, so a point
+/// inside a box lies in a cell between the cells of the box's corners,
+/// which all list the obstacle. The sum over the list is therefore the sum
+/// over the scan's obstacles in the scan's order.
+///
+/// Built at compile time: in the stress scenarios the scan read all 44
+/// boxes per robot per tick (22 cache lines, cold in every robot process).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct ObstacleGrid {
+    origin: [f64; 2],
+    cell: f64,
+    dims: [usize; 2],
+    /// Cell `c`'s obstacles are `ids[starts[c]..starts[c + 1]]`.
+    starts: Vec<u32>,
+    ids: Vec<u32>,
+    /// Every obstacle, for boxes no grid can hold (never for a valid
+    /// scenario's finite boxes): then every query gets all of them.
+    all: Vec<u32>,
+}
+
+/// At most this many cells per axis (wider spans get wider cells): the
+/// grid is private memory in every robot process.
+const OBSTACLE_GRID_MAX_DIM: usize = 128;
+
+/// At most this many list entries in all (cells get wider until they fit).
+const OBSTACLE_GRID_MAX_ENTRIES: usize = 1 << 16;
+
+impl ObstacleGrid {
+    /// A grid with cells at least `cell` (m) wide over `boxes`
+    /// (`[x0, y0, x1, y1]`); empty if there are none.
+    pub(crate) fn new(boxes: &[[f64; 4]], cell: f64) -> ObstacleGrid {
+        let finite = boxes.iter().flatten().all(|v| v.is_finite());
+        if !finite || boxes.len() > u32::MAX as usize {
+            return ObstacleGrid {
+                all: (0..boxes.len() as u32).collect(),
+                ..ObstacleGrid::default()
+            };
+        }
+        if boxes.is_empty() {
+            return ObstacleGrid::default();
+        }
+        let lo = |k: usize| boxes.iter().map(|b| b[k]).fold(f64::INFINITY, f64::min);
+        let hi = |k: usize| boxes.iter().map(|b| b[k]).fold(f64::NEG_INFINITY, f64::max);
+        let origin = [lo(0), lo(1)];
+        let top = [hi(2), hi(3)];
+        let max_dim = OBSTACLE_GRID_MAX_DIM as f64;
+        let mut cell = [
+            cell,
+            (top[0] - origin[0]) / max_dim,
+            (top[1] - origin[1]) / max_dim,
+            1e-6,
+        ]
+        .into_iter()
+        .filter(|c| c.is_finite())
+        .fold(0.0, f64::max);
+        loop {
+            let g = ObstacleGrid::build(boxes, origin, top, cell);
+            if g.ids.len() <= OBSTACLE_GRID_MAX_ENTRIES
+                || g.dims == [1, 1]
+                || !(cell * 2.0).is_finite()
+            {
+                return g;
+            }
+            cell *= 2.0;
+        }
+    }
+
+    fn build(boxes: &[[f64; 4]], origin: [f64; 2], top: [f64; 2], cell: f64) -> ObstacleGrid {
+        let mut g = ObstacleGrid {
+            origin,
+            cell,
+            ..ObstacleGrid::default()
+        };
+        // Every box lies within [origin, top], so (monotone rounding) its
+        // cells lie within [0, axis(top)].
+        g.dims = [0, 1].map(|k| g.axis(k, top[k]).max(0) as usize + 1);
+        let cells = g.dims[0] * g.dims[1];
+        let range = |g: &ObstacleGrid, b: &[f64; 4]| {
+            let c = |k: usize, v: f64| g.axis(k, v).clamp(0, g.dims[k] as i64 - 1) as usize;
+            (c(0, b[0])..=c(0, b[2]), c(1, b[1])..=c(1, b[3]))
+        };
+        let mut starts = vec![0u32; cells + 1];
+        for b in boxes {
+            let (xs, ys) = range(&g, b);
+            for x in xs {
+                for y in ys.clone() {
+                    starts[x * g.dims[1] + y + 1] += 1;
+                }
+            }
+        }
+        for c in 1..=cells {
+            starts[c] += starts[c - 1];
+        }
+        let mut fill = starts.clone();
+        let mut ids = vec![0u32; starts[cells] as usize];
+        for (k, b) in boxes.iter().enumerate() {
+            let (xs, ys) = range(&g, b);
+            for x in xs {
+                for y in ys.clone() {
+                    let c = x * g.dims[1] + y;
+                    ids[fill[c] as usize] = k as u32;
+                    fill[c] += 1;
+                }
+            }
+        }
+        g.starts = starts;
+        g.ids = ids;
+        g
+    }
+
+    /// The cell coordinate of `v` on axis `k` (unclamped).
+    #[inline]
+    fn axis(&self, k: usize, v: f64) -> i64 {
+        floor_i64((v - self.origin[k]) / self.cell)
+    }
+
+    /// The obstacles whose reach box may hold `q`, ascending (empty
+    /// outside the grid, where no box reaches).
+    #[inline]
+    pub(crate) fn candidates(&self, q: Vector2<f64>) -> &[u32] {
+        if !self.all.is_empty() {
+            return &self.all;
+        }
+        let (x, y) = (self.axis(0, q.x), self.axis(1, q.y));
+        if x < 0 || y < 0 || x >= self.dims[0] as i64 || y >= self.dims[1] as i64 {
+            return &[];
+        }
+        let c = x as usize * self.dims[1] + y as usize;
+        &self.ids[self.starts[c] as usize..self.starts[c + 1] as usize]
+    }
+}
+
 /// Where [`near_in_order`]'s three searches (one per grid column) ended
 /// last time; start with `SearchHint::default()`, keep one per robot.
 #[derive(Debug, Clone, Default)]
@@ -635,4 +782,77 @@ pub fn near_in_order<S: Snapshot + ?Sized>(
     }
     out.sort_unstable();
     true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn inside(q: Vector2<f64>, b: &[f64; 4]) -> bool {
+        q.x >= b[0] && q.y >= b[1] && q.x <= b[2] && q.y <= b[3]
+    }
+
+    fn boxes() -> impl Strategy<Value = Vec<[f64; 4]>> {
+        prop::collection::vec(
+            (-50.0f64..50.0, -50.0f64..50.0, 0.0f64..8.0, 0.0f64..8.0),
+            0..40,
+        )
+        .prop_map(|v| {
+            v.into_iter()
+                .map(|(x, y, w, h)| [x, y, x + w, y + h])
+                .collect()
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+
+        /// Every box that holds a point is in the point's list, the list
+        /// ascends, and a point outside the grid gets none: so the sum over
+        /// the list is the scan's sum, bit for bit. Points are drawn
+        /// anywhere and exactly on (and one ulp beside) every box edge.
+        #[test]
+        fn obstacle_grid_lists_every_box_that_holds_a_point(
+            boxes in boxes(),
+            cell in prop::sample::select(vec![1e-6, 0.01, 0.3, 1.5, 7.0, 1e3]),
+            pts in prop::collection::vec((-70.0f64..70.0, -70.0f64..70.0), 50),
+        ) {
+            let g = ObstacleGrid::new(&boxes, cell);
+            prop_assert!(g.ids.len() <= OBSTACLE_GRID_MAX_ENTRIES || g.dims == [1, 1]);
+            let mut qs: Vec<Vector2<f64>> = pts.iter().map(|&(x, y)| Vector2::new(x, y)).collect();
+            for b in &boxes {
+                for &x in &[b[0], b[2]] {
+                    for &y in &[b[1], b[3]] {
+                        for (dx, dy) in [(0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+                            let nudge = |v: f64, d: f64| if d > 0.0 { v.next_up() } else if d < 0.0 { v.next_down() } else { v };
+                            qs.push(Vector2::new(nudge(x, dx), nudge(y, dy)));
+                        }
+                    }
+                }
+            }
+            for q in qs {
+                let list = g.candidates(q);
+                prop_assert!(list.windows(2).all(|w| w[0] < w[1]), "not ascending at {:?}", q);
+                for (k, b) in boxes.iter().enumerate() {
+                    if inside(q, b) {
+                        prop_assert!(list.contains(&(k as u32)), "box {} = {:?} holds {:?}, list {:?}", k, b, q, list);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn obstacle_grid_of_nothing_or_of_unbounded_boxes() {
+        let q = Vector2::new(1.0, 2.0);
+        assert!(ObstacleGrid::new(&[], 1.0).candidates(q).is_empty());
+        let g = ObstacleGrid::new(&[[0.0, 0.0, 1.0, 1.0], [0.0, 0.0, f64::INFINITY, 1.0]], 1.0);
+        assert_eq!(g.candidates(q), &[0, 1]);
+        // Many wide boxes: cells grow until the lists fit.
+        let wide = vec![[-1e4, -1e4, 1e4, 1e4]; 600];
+        let g = ObstacleGrid::new(&wide, 0.5);
+        assert!(g.ids.len() <= OBSTACLE_GRID_MAX_ENTRIES);
+        assert_eq!(g.candidates(q).len(), 600);
+    }
 }

@@ -730,25 +730,31 @@ impl Scenario {
             .map_err(|e| Issues(vec![Issue::new("fpf", e.to_string())]))?
             / fpf.s1;
         let va = &self.virtual_agent;
+        let obstacle_reach: Vec<[f64; 4]> = match self.repulsion.obstacle.cutoff {
+            Some(c) => {
+                let r = c * (1.0 + 1e-9);
+                self.obstacles
+                    .iter()
+                    .map(|o| {
+                        let (lo, hi) = o.bounds();
+                        [lo[0] - r, lo[1] - r, hi[0] + r, hi[1] + r]
+                    })
+                    .collect()
+            }
+            None => Vec::new(),
+        };
+        let obstacle_grid = match self.repulsion.obstacle.cutoff {
+            Some(c) => crate::dynamics::ObstacleGrid::new(&obstacle_reach, c),
+            None => Default::default(),
+        };
         let model = Model {
             dt: self.dt,
             fpf,
             robot_repulsion: self.repulsion.robot,
             obstacle_repulsion: self.repulsion.obstacle,
             obstacles: self.obstacles.clone(),
-            obstacle_reach: match self.repulsion.obstacle.cutoff {
-                Some(c) => {
-                    let r = c * (1.0 + 1e-9);
-                    self.obstacles
-                        .iter()
-                        .map(|o| {
-                            let (lo, hi) = o.bounds();
-                            [lo[0] - r, lo[1] - r, hi[0] + r, hi[1] + r]
-                        })
-                        .collect()
-                }
-                None => Vec::new(),
-            },
+            obstacle_reach,
+            obstacle_grid,
             damping: self.dynamics.damping,
             damping_mode: self.dynamics.damping_mode,
             robot_max_speed: self.dynamics.max_speed,
