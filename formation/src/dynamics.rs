@@ -287,9 +287,9 @@ impl Model {
             let mut f = self.fpf.radial_force(r);
             for j in 1..n {
                 let half = std::f64::consts::PI * j as f64 / n as f64;
-                let d = 2.0 * r * half.sin();
+                let d = 2.0 * r * libm::sin(half);
                 if self.robot_repulsion.in_range(d) {
-                    f += self.robot_repulsion.magnitude(d) * half.sin();
+                    f += self.robot_repulsion.magnitude(d) * libm::sin(half);
                 }
             }
             f

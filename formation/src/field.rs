@@ -114,8 +114,8 @@ impl FpfParams {
 
     /// The potential `gain * U_v(d)` at distance `d` from the virtual agent.
     pub fn potential(&self, d: f64) -> f64 {
-        let a = (self.s1 * d).tanh();
-        let b = (self.s2 * d).tanh();
+        let a = libm::tanh(self.s1 * d);
+        let b = libm::tanh(self.s2 * d);
         self.gain * (1.0 + a * a - self.kv * b * b)
     }
 
@@ -178,11 +178,11 @@ impl FpfParams {
 pub fn tanh_sech2(x: f64) -> f64 {
     let ax = x.abs();
     if ax < 20.0 {
-        let c = x.cosh();
-        x.tanh() / (c * c)
+        let c = libm::cosh(x);
+        libm::tanh(x) / (c * c)
     } else {
         // cosh^-2(x) = 4 e^{-2|x|} / (1 + e^{-2|x|})^2, tanh(x) = sign(x)(1-e)/(1+e).
-        let e = (-2.0 * ax).exp();
+        let e = libm::exp(-2.0 * ax);
         x.signum() * (1.0 - e) / (1.0 + e) * 4.0 * e / ((1.0 + e) * (1.0 + e))
     }
 }
@@ -224,8 +224,8 @@ impl Repulsion {
     pub fn potential(&self, d: f64) -> f64 {
         let x = self.s * d;
         match self.form {
-            RepulsionForm::Exponential => self.k * (-x).exp(),
-            RepulsionForm::Gaussian => self.k * (-x * x).exp(),
+            RepulsionForm::Exponential => self.k * libm::exp(-x),
+            RepulsionForm::Gaussian => self.k * libm::exp(-x * x),
             RepulsionForm::InverseSquare => self.k / ((1.0 + x) * (1.0 + x)),
         }
     }
@@ -235,8 +235,8 @@ impl Repulsion {
     pub fn magnitude(&self, d: f64) -> f64 {
         let x = self.s * d;
         match self.form {
-            RepulsionForm::Exponential => self.k * self.s * (-x).exp(),
-            RepulsionForm::Gaussian => 2.0 * self.k * self.s * x * (-x * x).exp(),
+            RepulsionForm::Exponential => self.k * self.s * libm::exp(-x),
+            RepulsionForm::Gaussian => 2.0 * self.k * self.s * x * libm::exp(-x * x),
             RepulsionForm::InverseSquare => {
                 2.0 * self.k * self.s / ((1.0 + x) * (1.0 + x) * (1.0 + x))
             }

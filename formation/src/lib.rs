@@ -7,6 +7,14 @@
 //! calls the same [`dynamics::step_robot`] and
 //! [`dynamics::step_virtual_agent`] as [`sim::Simulation`], so both produce
 //! bit-identical trajectories.
+//!
+//! Every transcendental function (exp, tanh, cosh, sin, atan2) comes from
+//! the pure-Rust `libm` crate, not from the host's C library, and Rust
+//! never fuses a multiply and an add on its own: a trajectory depends on
+//! IEEE-754 arithmetic alone, so a scenario gives the same bits on every
+//! host (glibc picks an FMA or an SSE2 `exp` per CPU and has changed its
+//! implementations between versions). `tests/host_independent.rs` pins
+//! the digests of two short runs.
 
 pub mod design_map;
 pub mod dynamics;

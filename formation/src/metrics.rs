@@ -136,7 +136,7 @@ pub fn side_cv(centre: Vector2<f64>, points: &[Vector2<f64>]) -> f64 {
     }
     let mut by_angle: Vec<(f64, Vector2<f64>)> = points
         .iter()
-        .map(|p| ((p.y - centre.y).atan2(p.x - centre.x), *p))
+        .map(|p| (libm::atan2(p.y - centre.y, p.x - centre.x), *p))
         .collect();
     by_angle.sort_by(|a, b| a.0.total_cmp(&b.0));
     let sides: Vec<f64> = (0..n)
