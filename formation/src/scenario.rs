@@ -719,13 +719,33 @@ impl Scenario {
         Ok(out)
     }
 
-    /// Compiles a *valid* scenario into its model and initial state.
+    /// Compiles a *valid* scenario into its model and initial state
+    /// (validating it first).
     pub fn compile(&self) -> Result<(Model, InitialState), Issues> {
         self.validate()?;
+        let starts = self.start_positions().map_err(|e| Issues(vec![e]))?;
+        let model = self.compile_model()?;
+        let init = InitialState {
+            va: AgentState::at_rest(self.virtual_agent.start),
+            robots: starts
+                .iter()
+                .map(|p| Some(AgentState::at_rest(*p)))
+                .collect(),
+        };
+        Ok((model, init))
+    }
+
+    /// The model alone, for a scenario that was validated elsewhere: a
+    /// robot process, whose coordinator validated the scenario it
+    /// announced (the robot checks the announced hash). Skips
+    /// [`Scenario::validate`] and the start positions, which are O(N)
+    /// (each draw checked against every obstacle) in every one of N robot
+    /// processes: O(N^2) for the whole start-up. Errors only if the model
+    /// cannot be built (the FPF parameters or the design map).
+    pub fn compile_model(&self) -> Result<Model, Issues> {
         let fpf = self
             .fpf_params()
             .map_err(|e| Issues(vec![Issue::new("fpf", e)]))?;
-        let starts = self.start_positions().map_err(|e| Issues(vec![e]))?;
         let design_radius = crate::design_map::scaled_radius(fpf.kv, fpf.varsigma())
             .map_err(|e| Issues(vec![Issue::new("fpf", e.to_string())]))?
             / fpf.s1;
@@ -774,14 +794,7 @@ impl Scenario {
             design_radius,
             eq_cache: Default::default(),
         };
-        let init = InitialState {
-            va: AgentState::at_rest(va.start),
-            robots: starts
-                .iter()
-                .map(|p| Some(AgentState::at_rest(*p)))
-                .collect(),
-        };
-        Ok((model, init))
+        Ok(model)
     }
 }
 

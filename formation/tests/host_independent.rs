@@ -47,3 +47,36 @@ fn the_stress_scenario_with_cut_offs_gives_the_same_bits_on_every_host() {
         "259fc7a9e6cc51d1341ad340a744d40c0daaa67c177f8559dc9234089caa32f4"
     );
 }
+
+#[test]
+fn a_robot_s_model_alone_steps_exactly_like_the_full_compile() {
+    // Robot processes build only the model (`compile_model`: no validation,
+    // no start positions); their steps must be the reference's, bit for bit.
+    for rel in [
+        "scenarios/stress/stress_64.toml",
+        "scenarios/narrow_passage.toml",
+    ] {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("..")
+            .join(rel);
+        let s = Scenario::load(&path).expect("scenario loads");
+        let (full, init) = s.compile().expect("compiles");
+        let alone = s.compile_model().expect("model");
+        let snap = formation::dynamics::SliceSnapshot {
+            va: init.va,
+            robots: &init.robots,
+        };
+        let bits = |a: Option<formation::AgentState>| {
+            a.map(|a| [a.pos.x, a.pos.y, a.vel.x, a.vel.y].map(f64::to_bits))
+        };
+        for i in 0..init.robots.len() {
+            assert_eq!(
+                bits(formation::step_robot(&full, &snap, i)),
+                bits(formation::step_robot(&alone, &snap, i)),
+                "{rel}: robot {i}"
+            );
+        }
+        let va = |m: &formation::Model| bits(Some(formation::step_virtual_agent(m, &snap)));
+        assert_eq!(va(&full), va(&alone), "{rel}: virtual agent");
+    }
+}

@@ -357,8 +357,11 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
             capacity - 1
         )));
     }
-    let (model, _) = scenario
-        .compile()
+    // The coordinator validated the scenario it announces, and the hash
+    // matched: only the model is built here (validation and the start
+    // positions are O(N) per robot, O(N^2) for a whole start-up).
+    let model = scenario
+        .compile_model()
         .map_err(|e| AgentError::Mismatch(format!("announced scenario is invalid: {e}")))?;
 
     // 2. Ports.
