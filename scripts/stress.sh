@@ -463,15 +463,19 @@ for n in ns:
 
     # 1. The wake-up floor.
     log(f"N={n}: wake-up floor")
-    code, o, e = run_cmd([floor, "--robots", str(n), "--ticks", str(ticks), "--json", "--scenario", scen], timeout)
-    if code == 0:
-        fl = json.loads(o)
-        for v in ("pipe", "futex", "futex_step"):
-            row["floor_ticks_per_second"][v] = fl["floor_ticks_per_second"].get(v)
-            lat = fl["variants"][v]["tick_latency_us"]
-            row["floor_tick_latency_us"][v] = {"p50": lat["p50"], "p99": lat["p99"]}
-    else:
-        reasons.append("floor " + ("timed out" if code is None else f"exited {code}") + f": {e}")
+    # Two invocations, so a failed step floor keeps the empty floors' figures.
+    for variants, extra in ((("pipe", "futex"), []),
+                            (("futex_step",), ["--variant", "futex-step", "--scenario", scen])):
+        code, o, e = run_cmd([floor, "--robots", str(n), "--ticks", str(ticks), "--json"] + extra, timeout)
+        if code == 0:
+            fl = json.loads(o)
+            for v in variants:
+                row["floor_ticks_per_second"][v] = fl["floor_ticks_per_second"].get(v)
+                lat = fl["variants"][v]["tick_latency_us"]
+                row["floor_tick_latency_us"][v] = {"p50": lat["p50"], "p99": lat["p99"]}
+        else:
+            what = "step floor" if extra else "floor"
+            reasons.append(what + " " + ("timed out" if code is None else f"exited {code}") + f": {e}")
 
     # 2. The reference simulator.
     log(f"N={n}: reference simulator")

@@ -64,6 +64,15 @@ fn main() -> ExitCode {
     cfg.tick_timeout = Duration::from_millis(args.tick_timeout_ms);
     if let Some(path) = &args.scenario {
         match formation::Scenario::load(path) {
+            Ok(s) if s.robots.count != cfg.robots => {
+                eprintln!(
+                    "wakeup-floor: --robots is {} but {} has robots.count = {}; pass the same N",
+                    cfg.robots,
+                    path.display(),
+                    s.robots.count
+                );
+                return ExitCode::from(2);
+            }
             Ok(s) => cfg.scenario = Some(s),
             Err(e) => {
                 eprintln!("wakeup-floor: --scenario: {e}");
@@ -109,12 +118,12 @@ fn main() -> ExitCode {
         println!("{out}");
     } else {
         println!(
-            "{:>7} {:>7} {:>12} {:>10} {:>10} {:>10} {:>9}",
+            "{:>10} {:>7} {:>12} {:>10} {:>10} {:>10} {:>9}",
             "variant", "robots", "ticks/s", "p50 us", "p99 us", "us/robot", "spawn s"
         );
         for (k, r) in &reports {
             println!(
-                "{:>7} {:>7} {:>12.1} {:>10.1} {:>10.1} {:>10.2} {:>9.3}",
+                "{:>10} {:>7} {:>12.1} {:>10.1} {:>10.1} {:>10.2} {:>9.3}",
                 k,
                 r.robots,
                 r.ticks_per_second,

@@ -139,4 +139,10 @@ fn binary_runs_the_step_floor_with_a_scenario_and_exits_2_without() {
         .expect("runs");
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/s.toml"));
+    let out = Command::new(env!("CARGO_BIN_EXE_wakeup-floor"))
+        .args(["--robots", "9", "--scenario", scen])
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("robots.count = 8"));
 }

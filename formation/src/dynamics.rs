@@ -523,99 +523,127 @@ pub(crate) struct ObstacleGrid {
     /// Cell `c`'s obstacles are `ids[starts[c]..starts[c + 1]]`.
     starts: Vec<u32>,
     ids: Vec<u32>,
-    /// Every obstacle, for boxes no grid can hold (never for a valid
-    /// scenario's finite boxes): then every query gets all of them.
+    /// Every obstacle, given to every query: for a handful of obstacles
+    /// (a scan is as cheap), or boxes no grid can hold (a span beyond
+    /// `f64::MAX`).
     all: Vec<u32>,
 }
 
 /// At most this many cells per axis (wider spans get wider cells): the
-/// grid is private memory in every robot process.
-const OBSTACLE_GRID_MAX_DIM: usize = 128;
+/// grid is private memory in every robot process (at most 17 KiB of cell
+/// starts, plus the lists).
+const OBSTACLE_GRID_MAX_DIM: usize = 64;
 
-/// At most this many list entries in all (cells get wider until they fit).
-const OBSTACLE_GRID_MAX_ENTRIES: usize = 1 << 16;
+/// At most this many list entries in all (cells get wider until they fit;
+/// 256 KiB).
+const OBSTACLE_GRID_MAX_ENTRIES: u64 = 1 << 16;
+
+/// Up to this many obstacles, no grid: every robot checks every box.
+const OBSTACLE_GRID_MIN_OBSTACLES: usize = 4;
 
 impl ObstacleGrid {
     /// A grid with cells at least `cell` (m) wide over `boxes`
     /// (`[x0, y0, x1, y1]`); empty if there are none.
     pub(crate) fn new(boxes: &[[f64; 4]], cell: f64) -> ObstacleGrid {
-        let finite = boxes.iter().flatten().all(|v| v.is_finite());
-        if !finite || boxes.len() > u32::MAX as usize {
-            return ObstacleGrid {
-                all: (0..boxes.len() as u32).collect(),
-                ..ObstacleGrid::default()
-            };
-        }
-        if boxes.is_empty() {
-            return ObstacleGrid::default();
-        }
         let lo = |k: usize| boxes.iter().map(|b| b[k]).fold(f64::INFINITY, f64::min);
         let hi = |k: usize| boxes.iter().map(|b| b[k]).fold(f64::NEG_INFINITY, f64::max);
         let origin = [lo(0), lo(1)];
         let top = [hi(2), hi(3)];
-        let max_dim = OBSTACLE_GRID_MAX_DIM as f64;
-        let mut cell = [
-            cell,
-            (top[0] - origin[0]) / max_dim,
-            (top[1] - origin[1]) / max_dim,
-            1e-6,
-        ]
-        .into_iter()
-        .filter(|c| c.is_finite())
-        .fold(0.0, f64::max);
-        loop {
-            let g = ObstacleGrid::build(boxes, origin, top, cell);
-            if g.ids.len() <= OBSTACLE_GRID_MAX_ENTRIES
-                || g.dims == [1, 1]
-                || !(cell * 2.0).is_finite()
-            {
-                return g;
-            }
-            cell *= 2.0;
+        let span = [top[0] - origin[0], top[1] - origin[1]];
+        if boxes.is_empty() {
+            return ObstacleGrid::default();
         }
+        if boxes.len() <= OBSTACLE_GRID_MIN_OBSTACLES
+            || boxes.len() > u32::MAX as usize
+            || !span.iter().all(|v| v.is_finite())
+        {
+            return ObstacleGrid {
+                all: (0..boxes.len()).map(|k| k as u32).collect(),
+                ..ObstacleGrid::default()
+            };
+        }
+        let max_dim = OBSTACLE_GRID_MAX_DIM as f64;
+        let mut cell = [cell, span[0] / max_dim, span[1] / max_dim, 1e-6]
+            .into_iter()
+            .filter(|c| c.is_finite())
+            .fold(0.0, f64::max);
+        // Widen the cells until the lists fit, counting before allocating.
+        let mut g = ObstacleGrid::layout(origin, top, cell);
+        while g.entries(boxes) > OBSTACLE_GRID_MAX_ENTRIES
+            && g.dims != [1, 1]
+            && (cell * 2.0).is_finite()
+        {
+            cell *= 2.0;
+            g = ObstacleGrid::layout(origin, top, cell);
+        }
+        g.fill(boxes);
+        g
     }
 
-    fn build(boxes: &[[f64; 4]], origin: [f64; 2], top: [f64; 2], cell: f64) -> ObstacleGrid {
+    /// Origin, cell and dimensions; no lists yet. Every box lies within
+    /// `[origin, top]`, so (monotone rounding) its cells lie within
+    /// `[0, axis(top)]`, which is at most about `OBSTACLE_GRID_MAX_DIM`.
+    fn layout(origin: [f64; 2], top: [f64; 2], cell: f64) -> ObstacleGrid {
         let mut g = ObstacleGrid {
             origin,
             cell,
             ..ObstacleGrid::default()
         };
-        // Every box lies within [origin, top], so (monotone rounding) its
-        // cells lie within [0, axis(top)].
-        g.dims = [0, 1].map(|k| g.axis(k, top[k]).max(0) as usize + 1);
-        let cells = g.dims[0] * g.dims[1];
-        let range = |g: &ObstacleGrid, b: &[f64; 4]| {
-            let c = |k: usize, v: f64| g.axis(k, v).clamp(0, g.dims[k] as i64 - 1) as usize;
-            (c(0, b[0])..=c(0, b[2]), c(1, b[1])..=c(1, b[3]))
-        };
+        g.dims = [0, 1].map(|k| g.axis(k, top[k]).clamp(0, 1 << 20) as usize + 1);
+        g
+    }
+
+    /// The cells of box `b`, per axis.
+    fn range(
+        &self,
+        b: &[f64; 4],
+    ) -> (
+        std::ops::RangeInclusive<usize>,
+        std::ops::RangeInclusive<usize>,
+    ) {
+        let c = |k: usize, v: f64| self.axis(k, v).clamp(0, self.dims[k] as i64 - 1) as usize;
+        (c(0, b[0])..=c(0, b[2]), c(1, b[1])..=c(1, b[3]))
+    }
+
+    /// How many list entries `boxes` would take.
+    fn entries(&self, boxes: &[[f64; 4]]) -> u64 {
+        boxes
+            .iter()
+            .map(|b| {
+                let (xs, ys) = self.range(b);
+                (xs.count() as u64) * (ys.count() as u64)
+            })
+            .fold(0u64, u64::saturating_add)
+    }
+
+    fn fill(&mut self, boxes: &[[f64; 4]]) {
+        let cells = self.dims[0] * self.dims[1];
         let mut starts = vec![0u32; cells + 1];
         for b in boxes {
-            let (xs, ys) = range(&g, b);
+            let (xs, ys) = self.range(b);
             for x in xs {
                 for y in ys.clone() {
-                    starts[x * g.dims[1] + y + 1] += 1;
+                    starts[x * self.dims[1] + y + 1] += 1;
                 }
             }
         }
         for c in 1..=cells {
             starts[c] += starts[c - 1];
         }
-        let mut fill = starts.clone();
+        let mut next = starts.clone();
         let mut ids = vec![0u32; starts[cells] as usize];
         for (k, b) in boxes.iter().enumerate() {
-            let (xs, ys) = range(&g, b);
+            let (xs, ys) = self.range(b);
             for x in xs {
                 for y in ys.clone() {
-                    let c = x * g.dims[1] + y;
-                    ids[fill[c] as usize] = k as u32;
-                    fill[c] += 1;
+                    let c = x * self.dims[1] + y;
+                    ids[next[c] as usize] = k as u32;
+                    next[c] += 1;
                 }
             }
         }
-        g.starts = starts;
-        g.ids = ids;
-        g
+        self.starts = starts;
+        self.ids = ids;
     }
 
     /// The cell coordinate of `v` on axis `k` (unclamped).
@@ -819,7 +847,7 @@ mod tests {
             pts in prop::collection::vec((-70.0f64..70.0, -70.0f64..70.0), 50),
         ) {
             let g = ObstacleGrid::new(&boxes, cell);
-            prop_assert!(g.ids.len() <= OBSTACLE_GRID_MAX_ENTRIES || g.dims == [1, 1]);
+            prop_assert!(g.ids.len() as u64 <= OBSTACLE_GRID_MAX_ENTRIES || g.dims == [1, 1]);
             let mut qs: Vec<Vector2<f64>> = pts.iter().map(|&(x, y)| Vector2::new(x, y)).collect();
             for b in &boxes {
                 for &x in &[b[0], b[2]] {
@@ -852,7 +880,17 @@ mod tests {
         // Many wide boxes: cells grow until the lists fit.
         let wide = vec![[-1e4, -1e4, 1e4, 1e4]; 600];
         let g = ObstacleGrid::new(&wide, 0.5);
-        assert!(g.ids.len() <= OBSTACLE_GRID_MAX_ENTRIES);
+        assert!(g.ids.len() as u64 <= OBSTACLE_GRID_MAX_ENTRIES);
         assert_eq!(g.candidates(q).len(), 600);
+        // A span beyond f64::MAX (valid obstacles near +-1e308): every
+        // obstacle for every query, no panic.
+        let mut far = vec![[0.0, 0.0, 1.0, 1.0]; 6];
+        far.push([-1e308, 0.0, -1e308, 0.0]);
+        far.push([1e308, 0.0, 1e308, 0.0]);
+        let g = ObstacleGrid::new(&far, 1.0);
+        assert_eq!(g.candidates(q).len(), 8);
+        // A few obstacles: no grid, every box checked.
+        let g = ObstacleGrid::new(&[[0.0, 0.0, 1.0, 1.0], [5.0, 5.0, 6.0, 6.0]], 1.0);
+        assert_eq!(g.candidates(Vector2::new(100.0, 100.0)), &[0, 1]);
     }
 }

@@ -14,7 +14,12 @@
 //! IEEE-754 arithmetic alone, so a scenario gives the same bits on every
 //! host (glibc picks an FMA or an SSE2 `exp` per CPU and has changed its
 //! implementations between versions). `tests/host_independent.rs` pins
-//! the digests of two short runs.
+//! the digests of two short runs; it checks the claim on every host that
+//! runs the tests. The limits: the bits are those of the pinned `libm`
+//! version (the workspace pins it exactly), of a target with IEEE-754
+//! double arithmetic (SSE2 on x86; not x87-only targets such as i586),
+//! and of runs without NaN states (NaN payloads differ between CPUs; a
+//! robot reporting NaN is rejected anyway).
 
 pub mod design_map;
 pub mod dynamics;

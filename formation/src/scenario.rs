@@ -418,6 +418,36 @@ impl Scenario {
 
     /// Every problem with the scenario, each with its field path.
     pub fn validate(&self) -> Result<(), Issues> {
+        let (mut issues, fpf) = self.parameter_issues();
+        // Start positions against each other, obstacles and the FPF's reach.
+        if issues.is_empty() {
+            match self.start_positions() {
+                Err(e) => issues.push(e),
+                Ok(starts) => self.check_starts(&starts, fpf, &mut issues),
+            }
+        }
+        if issues.is_empty() {
+            Ok(())
+        } else {
+            Err(Issues(issues))
+        }
+    }
+
+    /// Every problem [`Scenario::validate`] finds except those of the start
+    /// positions (their overlaps, clearances and reach): the parameters,
+    /// obstacles and stop rules, in time linear in the obstacles and the
+    /// explicit start list. What a robot process checks of the scenario its
+    /// coordinator announced ([`Scenario::compile_model`]).
+    pub fn validate_parameters(&self) -> Result<(), Issues> {
+        let (issues, _) = self.parameter_issues();
+        if issues.is_empty() {
+            Ok(())
+        } else {
+            Err(Issues(issues))
+        }
+    }
+
+    fn parameter_issues(&self) -> (Vec<Issue>, Option<FpfParams>) {
         let mut issues = Vec::new();
         if self.name.trim().is_empty() {
             issues.push(Issue::new("name", "must not be empty"));
@@ -574,18 +604,7 @@ impl Scenario {
                 }
             }
         }
-        // Start positions against each other, obstacles and the FPF's reach.
-        if issues.is_empty() {
-            match self.start_positions() {
-                Err(e) => issues.push(e),
-                Ok(starts) => self.check_starts(&starts, fpf, &mut issues),
-            }
-        }
-        if issues.is_empty() {
-            Ok(())
-        } else {
-            Err(Issues(issues))
-        }
+        (issues, fpf)
     }
 
     fn check_starts(&self, starts: &[[f64; 2]], fpf: Option<FpfParams>, issues: &mut Vec<Issue>) {
@@ -735,14 +754,13 @@ impl Scenario {
         Ok((model, init))
     }
 
-    /// The model alone, for a scenario that was validated elsewhere: a
-    /// robot process, whose coordinator validated the scenario it
-    /// announced (the robot checks the announced hash). Skips
-    /// [`Scenario::validate`] and the start positions, which are O(N)
-    /// (each draw checked against every obstacle) in every one of N robot
-    /// processes: O(N^2) for the whole start-up. Errors only if the model
-    /// cannot be built (the FPF parameters or the design map).
+    /// The model alone, checked with [`Scenario::validate_parameters`]: for
+    /// a robot process, whose coordinator validated the whole scenario it
+    /// announced. Skips the start positions and their checks, which are
+    /// O(N) (each draw tested against every obstacle) in every one of N
+    /// robot processes: O(N^2) for a whole start-up.
     pub fn compile_model(&self) -> Result<Model, Issues> {
+        self.validate_parameters()?;
         let fpf = self
             .fpf_params()
             .map_err(|e| Issues(vec![Issue::new("fpf", e)]))?;

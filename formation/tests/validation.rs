@@ -156,3 +156,25 @@ fn hash_ignores_layout_but_not_content() {
         0.9030867504948699f64.to_bits()
     );
 }
+
+#[test]
+fn a_robot_s_model_is_checked_for_everything_but_the_start_positions() {
+    // What a robot process builds (`compile_model`) still refuses bad
+    // parameters and obstacles with their field paths, without panicking...
+    let bad_dt = Scenario::from_toml(&base().replace("dt = 0.01", "dt = -1.0")).unwrap();
+    let e = bad_dt.compile_model().expect_err("negative dt").to_string();
+    assert!(e.contains("dt"), "{e}");
+    let empty_polygon = base().replace(
+        "[[obstacles]]",
+        "[[obstacles]]\ntype = \"polygon\"\nvertices = []\n\n[[obstacles]]",
+    );
+    let s = Scenario::from_toml(&empty_polygon).expect("parses");
+    let e = s.compile_model().expect_err("empty polygon").to_string();
+    assert!(e.contains("obstacles[0]"), "{e}");
+    // ...but not a start inside an obstacle, which only the coordinator's
+    // full validation (O(N) start checks) reports.
+    let t = base().replace("[-3.2, -0.4]", "[0.0, 1.0]");
+    let s = Scenario::from_toml(&t).unwrap();
+    assert!(s.validate().is_err());
+    assert!(s.compile_model().is_ok());
+}
