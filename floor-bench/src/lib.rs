@@ -478,21 +478,27 @@ pub(crate) fn futex_wake(word: &AtomicU32, count: i32) -> i64 {
     }
 }
 
+/// A child's wait for the next tick: returns once the tick word differs
+/// from `seen` (and updates it); exits the child if the quit word is set.
+pub(crate) fn next_tick_or_exit(tick: &AtomicU32, quit: &AtomicU32, seen: &mut u32) {
+    loop {
+        let t = tick.load(Ordering::Acquire);
+        if t != *seen {
+            *seen = t;
+            break;
+        }
+        futex_wait(tick, *seen, None);
+    }
+    if quit.load(Ordering::Acquire) != 0 {
+        // SAFETY: leaving the child without running destructors.
+        unsafe { libc::_exit(0) };
+    }
+}
+
 fn futex_child(sh: &Shared, n: u32) -> ! {
     let mut seen = 0u32;
     loop {
-        let t = loop {
-            let t = sh.tick.0.load(Ordering::Acquire);
-            if t != seen {
-                break t;
-            }
-            futex_wait(&sh.tick.0, seen, None);
-        };
-        seen = t;
-        if sh.quit.0.load(Ordering::Acquire) != 0 {
-            // SAFETY: leaving the child without running destructors.
-            unsafe { libc::_exit(0) };
-        }
+        next_tick_or_exit(&sh.tick.0, &sh.quit.0, &mut seen);
         if sh.done.0.fetch_add(1, Ordering::AcqRel) + 1 == n {
             futex_wake(&sh.done.0, 1);
         }

@@ -29,8 +29,8 @@ use formation::{Scenario, Snapshot};
 use nalgebra::Vector2;
 
 use crate::{
-    futex_wait, futex_wake, measure, spawn, timeout_err, Children, Config, Line, Mapping, Report,
-    Variant,
+    futex_wait, futex_wake, measure, next_tick_or_exit, spawn, timeout_err, Children, Config, Line,
+    Mapping, Report, Variant,
 };
 
 /// The words and the virtual agent at the start of the mapping.
@@ -148,18 +148,7 @@ fn step_child(lay: &Layout, model: &formation::Model, i: usize, mut near: Vec<us
     let mut hint = SearchHint::default();
     let mut seen = 0u32;
     loop {
-        let t = loop {
-            let t = h.tick.0.load(Ordering::Acquire);
-            if t != seen {
-                break t;
-            }
-            futex_wait(&h.tick.0, seen, None);
-        };
-        seen = t;
-        if h.quit.0.load(Ordering::Acquire) != 0 {
-            // SAFETY: leaving the child without running destructors.
-            unsafe { libc::_exit(0) };
-        }
+        next_tick_or_exit(&h.tick.0, &h.quit.0, &mut seen);
         // SAFETY: the parent wrote the snapshot before the tick word
         // (release) and does not touch it until every answer is in.
         let (va, ordered, slots) = unsafe {
