@@ -478,6 +478,37 @@ pub(crate) fn futex_wake(word: &AtomicU32, count: i32) -> i64 {
     }
 }
 
+/// The parent's wait until the done counter reaches `n`, at most
+/// `timeout`; the error names the variant and how many answered.
+pub(crate) fn wait_answers(
+    done: &AtomicU32,
+    n: u32,
+    timeout: Duration,
+    variant: &str,
+) -> io::Result<()> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let d = done.load(Ordering::Acquire);
+        if d >= n {
+            return Ok(());
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(timeout_err(&format!(
+                "{variant}: {d} of {n} children answered in time"
+            )));
+        }
+        futex_wait(done, d, Some(left));
+    }
+}
+
+/// Tells every child to exit: the quit word, then one more tick.
+pub(crate) fn quit_children(tick: &AtomicU32, quit: &AtomicU32) {
+    quit.store(1, Ordering::Release);
+    tick.fetch_add(1, Ordering::Release);
+    futex_wake(tick, i32::MAX);
+}
+
 /// A child's wait for the next tick: returns once the tick word differs
 /// from `seen` (and updates it); exits the child if the quit word is set.
 pub(crate) fn next_tick_or_exit(tick: &AtomicU32, quit: &AtomicU32, seen: &mut u32) {
@@ -523,25 +554,10 @@ fn run_futex(cfg: &Config) -> io::Result<Report> {
         sh.done.0.store(0, Ordering::Relaxed);
         sh.tick.0.fetch_add(1, Ordering::Release);
         futex_wake(&sh.tick.0, i32::MAX);
-        let deadline = Instant::now() + timeout;
-        loop {
-            let d = sh.done.0.load(Ordering::Acquire);
-            if d >= n {
-                return Ok(());
-            }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return Err(timeout_err(&format!(
-                    "futex: {d} of {n} children answered in time"
-                )));
-            }
-            futex_wait(&sh.done.0, d, Some(left));
-        }
+        wait_answers(&sh.done.0, n, timeout, "futex")
     };
     let stats = measure(cfg, tick)?;
-    sh.quit.0.store(1, Ordering::Release);
-    sh.tick.0.fetch_add(1, Ordering::Release);
-    futex_wake(&sh.tick.0, i32::MAX);
+    quit_children(&sh.tick.0, &sh.quit.0);
     children.reap(Duration::from_secs(10));
     drop(children);
     drop(map);

@@ -29,8 +29,8 @@ use formation::{Scenario, Snapshot};
 use nalgebra::Vector2;
 
 use crate::{
-    futex_wait, futex_wake, measure, next_tick_or_exit, spawn, timeout_err, Children, Config, Line,
-    Mapping, Report, Variant,
+    futex_wake, measure, next_tick_or_exit, quit_children, spawn, wait_answers, Children, Config,
+    Line, Mapping, Report, Variant,
 };
 
 /// The words and the virtual agent at the start of the mapping.
@@ -268,20 +268,7 @@ pub(crate) fn run_step(cfg: &Config, scenario: &Scenario) -> io::Result<Report> 
         // The virtual agent's step while the children work, as the
         // coordinator does.
         let next_va = step_virtual_agent(model, &snap);
-        let deadline = Instant::now() + timeout;
-        loop {
-            let d = h.done.0.load(Ordering::Acquire);
-            if d >= n32 {
-                break;
-            }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return Err(timeout_err(&format!(
-                    "futex_step: {d} of {n} children answered in time"
-                )));
-            }
-            futex_wait(&h.done.0, d, Some(left));
-        }
+        wait_answers(&h.done.0, n32, timeout, "futex_step")?;
         // SAFETY: every child has answered (acquire above).
         let answers = unsafe { std::slice::from_raw_parts(lay.answers_ptr(), n) };
         for (r, a) in robots.iter_mut().zip(answers) {
@@ -294,9 +281,7 @@ pub(crate) fn run_step(cfg: &Config, scenario: &Scenario) -> io::Result<Report> 
         Ok(())
     };
     let stats = measure(cfg, tick)?;
-    h.quit.0.store(1, Ordering::Release);
-    h.tick.0.fetch_add(1, Ordering::Release);
-    futex_wake(&h.tick.0, i32::MAX);
+    quit_children(&h.tick.0, &h.quit.0);
     children.reap(Duration::from_secs(10));
     drop(children);
     // The same ticks in the reference simulator: the states must be the
