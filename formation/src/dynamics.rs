@@ -513,8 +513,10 @@ impl NeighbourGrid {
 /// which all list the obstacle. The sum over the list is therefore the sum
 /// over the scan's obstacles in the scan's order.
 ///
-/// Built at compile time: in the stress scenarios the scan read all 44
-/// boxes per robot per tick (22 cache lines, cold in every robot process).
+/// Built at compile time. With 2044 obstacles at N = 256 it took the
+/// reference from 263 to 327 ticks/s and the multi-process run from
+/// 169-185 to 212-250; with the stress scenarios' 44 obstacles the change
+/// was not measurable.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct ObstacleGrid {
     origin: [f64; 2],
