@@ -27,18 +27,28 @@ fn futex_variant_finishes() {
     check(Variant::Futex);
 }
 
-#[test]
-fn binary_prints_json_for_both_variants() {
-    let out = Command::new(env!("CARGO_BIN_EXE_wakeup-floor"))
-        .args(["--robots", "4", "--ticks", "100", "--json"])
+/// Runs `wakeup-floor` with `args`.
+fn floor_bin(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_wakeup-floor"))
+        .args(args)
         .output()
-        .expect("runs");
+        .expect("runs")
+}
+
+/// Runs `wakeup-floor` with `args`, which must succeed, and parses its JSON.
+fn floor_json(args: &[&str]) -> serde_json::Value {
+    let out = floor_bin(args);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    serde_json::from_slice(&out.stdout).expect("JSON")
+}
+
+#[test]
+fn binary_prints_json_for_both_variants() {
+    let v = floor_json(&["--robots", "4", "--ticks", "100", "--json"]);
     for k in ["pipe", "futex"] {
         let tps = v["floor_ticks_per_second"][k].as_f64().expect(k);
         assert!(tps > 0.0, "{k}: {tps}");
@@ -103,46 +113,28 @@ fn binary_runs_the_step_floor_with_a_scenario_and_exits_2_without() {
         env!("CARGO_MANIFEST_DIR"),
         "/../scenarios/stress/stress_8.toml"
     );
-    let out = Command::new(env!("CARGO_BIN_EXE_wakeup-floor"))
-        .args([
-            "--robots",
-            "8",
-            "--ticks",
-            "100",
-            "--json",
-            "--scenario",
-            scen,
-        ])
-        .output()
-        .expect("runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let v = floor_json(&[
+        "--robots",
+        "8",
+        "--ticks",
+        "100",
+        "--json",
+        "--scenario",
+        scen,
+    ]);
     for k in ["pipe", "futex", "futex_step"] {
         assert!(
             v["floor_ticks_per_second"][k].as_f64().expect(k) > 0.0,
             "{k}"
         );
     }
-    let out = Command::new(env!("CARGO_BIN_EXE_wakeup-floor"))
-        .args(["--robots", "8", "--variant", "futex-step"])
-        .output()
-        .expect("runs");
+    let out = floor_bin(&["--robots", "8", "--variant", "futex-step"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--scenario"));
-    let out = Command::new(env!("CARGO_BIN_EXE_wakeup-floor"))
-        .args(["--robots", "8", "--scenario", "/nonexistent/s.toml"])
-        .output()
-        .expect("runs");
+    let out = floor_bin(&["--robots", "8", "--scenario", "/nonexistent/s.toml"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/s.toml"));
-    let out = Command::new(env!("CARGO_BIN_EXE_wakeup-floor"))
-        .args(["--robots", "9", "--scenario", scen])
-        .output()
-        .expect("runs");
+    let out = floor_bin(&["--robots", "9", "--scenario", scen]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("robots.count = 8"));
 }
