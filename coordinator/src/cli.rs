@@ -351,13 +351,14 @@ fn simulate(a: SimulateArgs) -> Result<i32, Failure> {
     }
     progress.finish();
     after_run_outputs(&a.out, !a.no_trace, !a.no_plots);
-    Ok(
-        if m.stop_reason == formation::sim::StopReason::Interrupted.as_str() {
-            stop.exit_code()
-        } else {
-            exit::OK
-        },
-    )
+    use formation::sim::StopReason;
+    Ok(if m.stop_reason == StopReason::Interrupted.as_str() {
+        stop.exit_code()
+    } else if m.stop_reason == StopReason::Stalled.as_str() {
+        exit::STALLED
+    } else {
+        exit::OK
+    })
 }
 
 /// Prints a human-readable summary of a run's metrics.
@@ -395,8 +396,44 @@ pub fn print_summary(m: &formation::metrics::Metrics, out: &std::path::Path) {
             "  final formation: mean radius {:.4} m (design {:.4}, equilibrium {:.4}), spread {:.2e} m, side cv {:.2e}",
             m.formation.final_mean_radius, m.formation.target_radius, m.formation.equilibrium_radius, m.formation.final_radius_spread, m.formation.final_side_cv
         );
+    print_route_summary(m);
     println!("  trace digest {}", m.trace_digest);
     println!("  outputs in {}", out.display());
+}
+
+/// The route, the safety filter and a stall, as lines of the summary.
+fn print_route_summary(m: &formation::metrics::Metrics) {
+    if let Some(r) = &m.route {
+        println!(
+            "  route: {} waypoints, {:.2} m (agent travelled {:.2} m), clearance {:.3} m{}, replans {}",
+            r.waypoints.len(),
+            r.length,
+            r.agent_path_length,
+            r.clearance,
+            if r.squeezes { ", squeezes" } else { "" },
+            r.replans.len()
+        );
+    }
+    let s = &m.safety;
+    println!(
+        "  safety filter: acted in {} robot steps ({} ticks, robots {:?}); trail followed in {} steps",
+        s.robot_steps, s.ticks, s.robots, s.guided_steps
+    );
+    if s.infeasible_steps > 0 {
+        println!(
+            "  warning: in {} robot steps a robot was already closer than its clearance and the filter could not restore it",
+            s.infeasible_steps
+        );
+    }
+    if let Some(st) = &m.stall {
+        println!("  stalled at tick {}: {}", st.tick, st.reason);
+        for r in &st.robots {
+            println!(
+                "    robot {} at ({:.3}, {:.3}), {:.3} m outside its ring, no progress for {:.1} s",
+                r.robot, r.pos[0], r.pos[1], r.lag, r.stalled_s
+            );
+        }
+    }
 }
 
 fn design_map_cmd(a: DesignMapArgs) -> Result<i32, Failure> {

@@ -14,6 +14,10 @@ pub const OUTPUT: i32 = 3;
 pub const JOIN_TIMEOUT: i32 = 4;
 /// Shared-memory (iceoryx2) failure, or the run id is in use by a live run.
 pub const IPC: i32 = 5;
+/// The run stalled: neither the virtual agent nor the lagging robots made
+/// progress, and replanning did not help (`stop_reason = "stalled"`;
+/// `metrics.json` names the robots). The outputs were written.
+pub const STALLED: i32 = 9;
 /// The run was interrupted by SIGINT (outputs so far were written).
 pub const INTERRUPTED_SIGINT: i32 = 130;
 /// The run was interrupted by SIGTERM (outputs so far were written).

@@ -20,7 +20,7 @@ use crate::cli::{hex, Failure};
 use crate::exit;
 use formation::dynamics::SliceSnapshot;
 use formation::sim::{settled, OutputDir, OutputOptions, StopReason};
-use formation::{step_virtual_agent, AgentState, Scenario};
+use formation::{AgentState, Scenario};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -29,6 +29,7 @@ use iceoryx2::port::reader::{BlackboardValue, EntryHandle, Reader};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use ipc_types::wake::{WakeMode, WakePage};
+use ipc_types::wire::TRAIL_LEN;
 use ipc_types::{
     announce_service, done_event, node_builder, remove_run_leftovers, report_service, run_config,
     snapshot_service, tick_event, AnnounceHeader, Report, ReportKind, RobotSlot, RunId, SlotStatus,
@@ -722,6 +723,8 @@ struct Reach {
     force: f64,
     damping: f64,
     max_speed: Option<f64>,
+    /// The safety filter is on.
+    safety: bool,
 }
 
 impl Reach {
@@ -747,6 +750,7 @@ impl Reach {
             force,
             damping: model.damping,
             max_speed: model.robot_max_speed,
+            safety: model.safety_radius.is_some(),
         }
     }
 
@@ -769,8 +773,13 @@ impl Reach {
             }
         }
         let dv = (new.vel - old.vel).norm();
-        let bound =
+        let mut bound =
             (self.force + self.damping * (old.vel.norm() + va.vel.norm())) * self.dt * 1.01 + 1e-12;
+        if self.safety {
+            // The filter projects the step's velocity onto a convex set
+            // that holds 0, so it moves it by at most that velocity's size.
+            bound = 2.0 * bound + old.vel.norm();
+        }
         (dv > bound).then(|| {
             format!(
                 "velocity changed by {dv:.3e} m/s in one tick, beyond the reachable {bound:.3e}"
@@ -1030,6 +1039,8 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
     let mut robots: Vec<Option<AgentState>> = init.robots.clone();
     let mut next: Vec<Option<AgentState>> = vec![None; capacity];
     let mut va = init.va;
+    let mut planner = formation::agent::AgentPlanner::new(&model, init.route.clone(), capacity);
+    let mut stall = None;
     let mut generation = 1u64;
     let mut latencies = Vec::new();
     let mut tick_starts: Vec<Instant> = Vec::new();
@@ -1130,6 +1141,9 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
             Some(StopReason::Settled)
         } else if tick >= scenario.max_ticks {
             Some(StopReason::MaxTicks)
+        } else if let Some(s) = planner.observe(&model, tick, scenario.stop.goal_tolerance, &snap) {
+            stall = Some(s);
+            Some(StopReason::Stalled)
         } else {
             None
         };
@@ -1173,6 +1187,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
             &robots,
             &incarnation,
             &order,
+            planner.trail(),
             a.deadline_ms,
         ) {
             shutdown(ports, spawned.take(), &run);
@@ -1294,6 +1309,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
                         Verdict::Accept(st) => {
                             next[id] = Some(st);
                             report_counts[id] += 1;
+                            rec.note_step(tick, id, r.flags);
                         }
                         Verdict::Ignore => continue,
                         Verdict::Reject(why) => {
@@ -1402,7 +1418,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
             let n = ipc_types::remove_dead_nodes(&run);
             tracing::debug!(dead_nodes = n, "cleaned up dead nodes");
         }
-        va = step_virtual_agent(&model, &snap);
+        va = planner.step(&model, &snap);
         std::mem::swap(&mut robots, &mut next);
         tick += 1;
     };
@@ -1420,13 +1436,16 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
         &robots,
         &incarnation,
         &[],
+        &[],
         a.deadline_ms,
     );
     let _ = ports.wake_robots();
     let robot_exit_codes = shutdown(ports, spawned.take(), &run);
-    let metrics = rec
+    let mut metrics = rec
         .finish(reason.as_str(), wall)
         .map_err(|e| Failure::new(exit::OUTPUT, e))?;
+    metrics.route = planner.metrics();
+    metrics.stall = stall;
     for f in &mut failures {
         f.reformation_ticks = metrics
             .membership
@@ -1470,10 +1489,10 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
     }
     tracing::debug!(path = %path.display(), digest = %metrics.trace_digest, hash = %hex(&hash), "metrics written");
     crate::cli::after_run_outputs(&a.out, !a.no_trace, !a.no_plots);
-    Ok(if reason == StopReason::Interrupted {
-        stop.exit_code()
-    } else {
-        exit::OK
+    Ok(match reason {
+        StopReason::Interrupted => stop.exit_code(),
+        StopReason::Stalled => exit::STALLED,
+        _ => exit::OK,
     })
 }
 
@@ -1488,6 +1507,7 @@ fn publish(
     robots: &[Option<AgentState>],
     incarnation: &[u64],
     order: &[(i32, i32, usize)],
+    trail: &[nalgebra::Vector2<f64>],
     deadline_ms: u64,
 ) -> Result<(), Failure> {
     let mut sample = ports
@@ -1506,6 +1526,9 @@ fn publish(
         va_vel: [va.vel.x, va.vel.y],
         deadline_ms: deadline_ms.min(u32::MAX as u64) as u32,
         ordered: order.len() as u32,
+        trail: trail_array(trail),
+        trail_len: trail.len().min(TRAIL_LEN) as u32,
+        _reserved: 0,
     };
     let sample = sample.write_from_fn(|i| {
         let (order_cell, order) = order
@@ -1535,6 +1558,18 @@ fn publish(
     Ok(())
 }
 
+/// The trail's points in the header's fixed array (unused entries zero).
+fn trail_array(trail: &[nalgebra::Vector2<f64>]) -> [[f64; 2]; TRAIL_LEN] {
+    let mut out = [[0.0; 2]; TRAIL_LEN];
+    for (o, p) in out.iter_mut().zip(trail) {
+        *o = [p.x, p.y];
+    }
+    out
+}
+
+// The trail a snapshot carries is the planner's.
+const _: () = assert!(TRAIL_LEN == formation::agent::TRAIL_LEN);
+
 /// Tells the robots that joined so far to stop (a stop snapshot with no
 /// members, and a wake-up) when the run ends before its first tick.
 fn stop_unjoined(ports: &Ports, hash: &[u8; 32], capacity: usize) {
@@ -1547,6 +1582,7 @@ fn stop_unjoined(ports: &Ports, hash: &[u8; 32], capacity: usize) {
         AgentState::default(),
         &vec![None; capacity],
         &vec![0; capacity],
+        &[],
         &[],
         0,
     );

@@ -20,9 +20,9 @@ use std::io;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+use formation::agent::TRAIL_LEN;
 use formation::dynamics::{
-    near_in_order, step_robot, step_robot_among, step_virtual_agent, AgentState, SearchHint,
-    SliceSnapshot,
+    near_in_order, step_robot_detailed, AgentState, SearchHint, SliceSnapshot,
 };
 use formation::sim::Simulation;
 use formation::{Scenario, Snapshot};
@@ -43,6 +43,10 @@ struct Header {
     va: [f64; 4],
     /// Number of valid `order`/`cell` entries (0: no cut-off, scan).
     ordered: u64,
+    /// The virtual agent's trail, as the runtime's snapshot carries it.
+    trail: [[f64; 2]; TRAIL_LEN],
+    /// Valid entries of `trail`.
+    trail_len: u64,
 }
 
 /// One robot's slot of the snapshot: its state, and rank `k`'s entry of the
@@ -110,6 +114,7 @@ impl Layout {
 struct View<'a> {
     va: AgentState,
     slots: &'a [Slot],
+    trail: &'a [[f64; 2]],
 }
 
 impl Snapshot for View<'_> {
@@ -119,6 +124,15 @@ impl Snapshot for View<'_> {
 
     fn slots(&self) -> usize {
         self.slots.len()
+    }
+
+    fn trail_len(&self) -> usize {
+        self.trail.len()
+    }
+
+    fn trail_point(&self, k: usize) -> Vector2<f64> {
+        let p = self.trail.get(k).copied().unwrap_or_default();
+        Vector2::new(p[0], p[1])
     }
 
     #[inline]
@@ -151,17 +165,20 @@ fn step_child(lay: &Layout, model: &formation::Model, i: usize, mut near: Vec<us
         next_tick_or_exit(&h.tick.0, &h.quit.0, &mut seen);
         // SAFETY: the parent wrote the snapshot before the tick word
         // (release) and does not touch it until every answer is in.
-        let (va, ordered, slots) = unsafe {
+        let (va, ordered, slots, trail) = unsafe {
             let hp = lay.header_ptr();
+            let k = ((*hp).trail_len as usize).min(TRAIL_LEN);
             (
                 (*hp).va,
                 (*hp).ordered as usize,
                 std::slice::from_raw_parts(lay.slots_ptr(), lay.n),
+                &(&(*hp).trail)[..k],
             )
         };
         let view = View {
             va: state(va),
             slots,
+            trail,
         };
         let me = slots[i];
         let indexed = match model.robot_repulsion.cutoff {
@@ -180,11 +197,11 @@ fn step_child(lay: &Layout, model: &formation::Model, i: usize, mut near: Vec<us
             _ => false,
         };
         let next = if indexed {
-            step_robot_among(model, &view, i, near.iter().copied())
+            step_robot_detailed(model, &view, i, near.iter().copied())
         } else {
-            step_robot(model, &view, i)
+            step_robot_detailed(model, &view, i, 0..slots.len())
         };
-        let next = next.map_or([f64::NAN; 4], |s| words(&s));
+        let next = next.map_or([f64::NAN; 4], |s| words(&s.state));
         // SAFETY: answer `i` is this child's alone during the tick.
         unsafe {
             (*lay.answers_ptr().add(i)).state = next;
@@ -225,6 +242,7 @@ pub(crate) fn run_step(cfg: &Config, scenario: &Scenario) -> io::Result<Report> 
     let spawn_s = t0.elapsed().as_secs_f64();
     let mut va = sim.va;
     let mut robots = sim.robots.clone();
+    let mut planner = sim.planner.clone();
     let mut grid = formation::dynamics::NeighbourGrid::default();
     let cutoff = model.robot_repulsion.cutoff;
     let h = lay.header();
@@ -261,13 +279,18 @@ pub(crate) fn run_step(cfg: &Config, scenario: &Scenario) -> io::Result<Report> 
             let hp = lay.header_ptr();
             (*hp).va = words(&va);
             (*hp).ordered = ordered;
+            let trail = planner.trail();
+            for (o, p) in (*hp).trail.iter_mut().zip(trail) {
+                *o = [p.x, p.y];
+            }
+            (*hp).trail_len = trail.len() as u64;
         }
         h.done.0.store(0, Ordering::Relaxed);
         h.tick.0.fetch_add(1, Ordering::Release);
         futex_wake(&h.tick.0, i32::MAX);
         // The virtual agent's step while the children work, as the
         // coordinator does.
-        let next_va = step_virtual_agent(model, &snap);
+        let next_va = planner.step(model, &snap);
         wait_answers(&h.done.0, n32, timeout, "futex_step")?;
         // SAFETY: every child has answered (acquire above).
         let answers = unsafe { std::slice::from_raw_parts(lay.answers_ptr(), n) };

@@ -41,6 +41,65 @@ pub trait Snapshot {
     fn slots(&self) -> usize;
     /// The state of the robot in slot `id`, if it is a member.
     fn robot(&self, id: usize) -> Option<AgentState>;
+    /// How many points of the virtual agent's trail this snapshot carries
+    /// (the route points it has passed, oldest first; see
+    /// [`crate::agent`]). None by default.
+    fn trail_len(&self) -> usize {
+        0
+    }
+    /// Trail point `k < trail_len()`.
+    fn trail_point(&self, _k: usize) -> Vector2<f64> {
+        Vector2::zeros()
+    }
+}
+
+/// A snapshot with the virtual agent's trail added (the reference
+/// simulator's and the coordinator's view of what robots receive).
+#[derive(Debug, Clone, Copy)]
+pub struct Trailed<'a, S: ?Sized> {
+    /// The snapshot.
+    pub snap: &'a S,
+    /// The trail, oldest first.
+    pub trail: &'a [Vector2<f64>],
+}
+
+impl<S: Snapshot + ?Sized> Snapshot for Trailed<'_, S> {
+    fn virtual_agent(&self) -> AgentState {
+        self.snap.virtual_agent()
+    }
+    fn slots(&self) -> usize {
+        self.snap.slots()
+    }
+    fn robot(&self, id: usize) -> Option<AgentState> {
+        self.snap.robot(id)
+    }
+    fn trail_len(&self) -> usize {
+        self.trail.len()
+    }
+    fn trail_point(&self, k: usize) -> Vector2<f64> {
+        self.trail.get(k).copied().unwrap_or_default()
+    }
+}
+
+/// What a robot's step did beyond the plain dynamics (bits of
+/// [`Step::flags`], also carried in a robot's report).
+pub mod step_flags {
+    /// The safety filter changed the velocity.
+    pub const SAFETY_ACTED: u32 = 1;
+    /// The safety filter's constraints contradicted each other (the robot
+    /// was already too close); the velocity violates the least.
+    pub const SAFETY_INFEASIBLE: u32 = 2;
+    /// The robot could not see the virtual agent and followed its trail.
+    pub const GUIDED: u32 = 4;
+}
+
+/// A robot's next state and what its step did ([`step_flags`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Step {
+    /// The state at tick `k + 1`.
+    pub state: AgentState,
+    /// [`step_flags`] bits.
+    pub flags: u32,
 }
 
 /// A snapshot held in ordinary memory (the reference simulator's).
@@ -150,6 +209,8 @@ pub struct Model {
     /// The obstacles whose reach box meets each cell of a grid, so a robot
     /// checks a few boxes instead of all (empty without a cut-off).
     pub(crate) obstacle_grid: ObstacleGrid,
+    /// Each obstacle's bounding box `[x0, y0, x1, y1]`.
+    pub(crate) obstacle_boxes: Vec<[f64; 4]>,
     /// Robot velocity damping `c`.
     pub damping: f64,
     /// What the damping is relative to.
@@ -160,6 +221,16 @@ pub struct Model {
     pub va: VirtualAgentModel,
     /// The design radius `R` of the ring of minima (m).
     pub design_radius: f64,
+    /// The robots' body radius (m).
+    pub robot_radius: f64,
+    /// The clearance the safety filter keeps (the robot radius and a hair
+    /// for rounding), or `None` with `dynamics.safety = "off"`.
+    pub safety_radius: Option<f64>,
+    /// The pull (N) towards the virtual agent's trail on a robot that
+    /// cannot see the agent, or `None` without a route or obstacles.
+    pub guide_pull: Option<f64>,
+    /// The route planner's settings.
+    pub route: crate::agent::RouteSettings,
     /// Memo of [`Model::equilibrium_radius`] by member count.
     pub(crate) eq_cache: std::sync::Mutex<std::collections::BTreeMap<usize, f64>>,
 }
@@ -225,7 +296,10 @@ impl Model {
         let me = snap.robot(i)?;
         let va = snap.virtual_agent();
         let q = me.pos;
-        let fpf = self.fpf.force(q, va.pos);
+        let fpf = match self.trail_target(snap, q, va.pos) {
+            Some(t) => self.guide_force(q, t),
+            None => self.fpf.force(q, va.pos),
+        };
         let mut robots = Vector2::zeros();
         for j in peers {
             if j == i {
@@ -260,6 +334,39 @@ impl Model {
             robots,
             obstacles,
         })
+    }
+
+    /// Where a robot at `q` heads instead of its ring: `None` while it sees
+    /// the virtual agent at `va` (the segment between them touches no
+    /// obstacle), else the newest trail point it sees (`None` if it sees
+    /// none, and then the FPF pulls as usual). Only the snapshot is read,
+    /// so a robot process decides exactly as the reference does.
+    pub fn trail_target<S: Snapshot + ?Sized>(
+        &self,
+        snap: &S,
+        q: Vector2<f64>,
+        va: Vector2<f64>,
+    ) -> Option<Vector2<f64>> {
+        self.guide_pull?;
+        let n = snap.trail_len();
+        if n == 0 || crate::route::visible(&self.obstacles, q, va, 0.0) {
+            return None;
+        }
+        (0..n)
+            .rev()
+            .map(|k| snap.trail_point(k))
+            .find(|&t| crate::route::visible(&self.obstacles, q, t, 0.0))
+    }
+
+    /// The guide's pull from `q` towards `target`: the FPF's strongest
+    /// pull, so a guided robot moves as fast as the field could move it.
+    fn guide_force(&self, q: Vector2<f64>, target: Vector2<f64>) -> Vector2<f64> {
+        let d = target - q;
+        let n = d.norm();
+        match self.guide_pull {
+            Some(f) if n > 0.0 => d * (f / n),
+            _ => Vector2::zeros(),
+        }
     }
 
     /// The radius of the regular `n`-gon in equilibrium: where the FPF's
@@ -352,7 +459,7 @@ impl Model {
 /// tick `k` alone. `None` if `i` is not a member of the snapshot.
 pub fn step_robot<S: Snapshot + ?Sized>(model: &Model, snap: &S, i: usize) -> Option<AgentState> {
     let forces = model.robot_forces(snap, i)?;
-    integrate_robot(model, snap, i, forces)
+    integrate_robot(model, snap, i, forces, 0..snap.slots()).map(|s| s.state)
 }
 
 /// [`step_robot`] with the robot-robot repulsion summed over `peers` only
@@ -362,10 +469,21 @@ pub fn step_robot_among<S: Snapshot + ?Sized>(
     model: &Model,
     snap: &S,
     i: usize,
-    peers: impl IntoIterator<Item = usize>,
+    peers: impl IntoIterator<Item = usize> + Clone,
 ) -> Option<AgentState> {
-    let forces = model.robot_forces_among(snap, i, peers)?;
-    integrate_robot(model, snap, i, forces)
+    step_robot_detailed(model, snap, i, peers).map(|s| s.state)
+}
+
+/// [`step_robot_among`] with what the step did ([`Step::flags`]): what the
+/// reference simulator and the robot processes call.
+pub fn step_robot_detailed<S: Snapshot + ?Sized>(
+    model: &Model,
+    snap: &S,
+    i: usize,
+    peers: impl IntoIterator<Item = usize> + Clone,
+) -> Option<Step> {
+    let forces = model.robot_forces_among(snap, i, peers.clone())?;
+    integrate_robot(model, snap, i, forces, peers)
 }
 
 fn integrate_robot<S: Snapshot + ?Sized>(
@@ -373,7 +491,8 @@ fn integrate_robot<S: Snapshot + ?Sized>(
     snap: &S,
     i: usize,
     forces: RobotForces,
-) -> Option<AgentState> {
+    peers: impl IntoIterator<Item = usize>,
+) -> Option<Step> {
     let me = snap.robot(i)?;
     let va = snap.virtual_agent();
     let damp = match model.damping_mode {
@@ -388,10 +507,127 @@ fn integrate_robot<S: Snapshot + ?Sized>(
             vel *= vmax / speed;
         }
     }
-    Some(AgentState {
-        pos: me.pos + vel * model.dt,
-        vel,
+    let mut flags = 0;
+    if model.trail_target(snap, me.pos, va.pos).is_some() {
+        flags |= step_flags::GUIDED;
+    }
+    if let Some(r) = model.safety_radius {
+        let mut cons = crate::safety::Constraints::new();
+        let reach = vel.norm();
+        model.obstacle_constraints(me.pos, r, reach, &mut cons);
+        peer_constraints(model, snap, i, me.pos, r, reach, peers, &mut cons);
+        if !cons.is_empty() {
+            let f = crate::safety::filter(vel, &cons, model.robot_max_speed);
+            if f.acted {
+                flags |= step_flags::SAFETY_ACTED;
+            }
+            if !f.feasible {
+                flags |= step_flags::SAFETY_INFEASIBLE;
+            }
+            vel = f.v;
+        }
+    }
+    Some(Step {
+        state: AgentState {
+            pos: me.pos + vel * model.dt,
+            vel,
+        },
+        flags,
     })
+}
+
+/// The peers' half-share constraints on robot `i` at `q` (clearance `2 r`
+/// between centres); peers farther than one step at speed `reach` can
+/// never bind and are skipped before any distance is computed.
+#[allow(clippy::too_many_arguments)]
+fn peer_constraints<S: Snapshot + ?Sized>(
+    model: &Model,
+    snap: &S,
+    i: usize,
+    q: Vector2<f64>,
+    r: f64,
+    reach: f64,
+    peers: impl IntoIterator<Item = usize>,
+    cons: &mut crate::safety::Constraints,
+) {
+    let near = 2.0 * r + 2.0 * model.dt * reach;
+    for j in peers {
+        if j == i {
+            continue;
+        }
+        let Some(o) = snap.robot(j) else { continue };
+        let d = q - o.pos;
+        if d.x.abs() >= near || d.y.abs() >= near {
+            continue;
+        }
+        let dist = d.norm();
+        if dist > 0.0 {
+            cons.push(d / dist, dist - 2.0 * r, 0.5, model.dt, reach);
+        }
+    }
+}
+
+impl Model {
+    /// The obstacles that may come within `near` of `q`: the obstacle
+    /// grid's list when its cut-off covers `near`, else all of them.
+    fn obstacles_near(&self, q: Vector2<f64>, near: f64) -> impl Iterator<Item = usize> + '_ {
+        let listed = self.obstacle_reach.len() == self.obstacles.len()
+            && self.obstacle_repulsion.cutoff.is_some_and(|c| c >= near);
+        let (grid, all) = if listed {
+            (self.obstacle_grid.candidates(q), 0..0)
+        } else {
+            (&[][..], 0..self.obstacles.len())
+        };
+        grid.iter().map(|&k| k as usize).chain(all)
+    }
+
+    /// Every obstacle piece near `q` as a constraint keeping clearance `r`
+    /// (a polygon by its edges: each edge is convex, so the half-plane at
+    /// its nearest point holds all of it, also for a concave polygon).
+    pub(crate) fn obstacle_constraints(
+        &self,
+        q: Vector2<f64>,
+        r: f64,
+        reach: f64,
+        cons: &mut crate::safety::Constraints,
+    ) {
+        let near = r + self.dt * reach;
+        let mut piece = |p: Vector2<f64>| {
+            let d = q - p;
+            if d.x.abs() >= near || d.y.abs() >= near {
+                return;
+            }
+            let dist = d.norm();
+            if dist > 0.0 {
+                cons.push(d / dist, dist - r, 1.0, self.dt, reach);
+            }
+        };
+        let (lo, hi) = ([q.x - near, q.y - near], [q.x + near, q.y + near]);
+        for k in self.obstacles_near(q, near) {
+            let b = &self.obstacle_boxes[k];
+            if b[0] > hi[0] || b[1] > hi[1] || b[2] < lo[0] || b[3] < lo[1] {
+                continue;
+            }
+            match &self.obstacles[k] {
+                Obstacle::Point { at } => piece(Vector2::new(at[0], at[1])),
+                Obstacle::Segment { a, b } => piece(crate::obstacle::nearest_on_segment(
+                    q,
+                    Vector2::new(a[0], a[1]),
+                    Vector2::new(b[0], b[1]),
+                )),
+                Obstacle::Polygon { vertices } => {
+                    for k in 0..vertices.len() {
+                        let (a, b) = (vertices[k], vertices[(k + 1) % vertices.len()]);
+                        piece(crate::obstacle::nearest_on_segment(
+                            q,
+                            Vector2::new(a[0], a[1]),
+                            Vector2::new(b[0], b[1]),
+                        ));
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// The virtual agent's state at tick `k + 1`, from the snapshot of tick `k`:
@@ -400,8 +636,22 @@ fn integrate_robot<S: Snapshot + ?Sized>(
 /// ([`Model::formation_lag`]).
 pub fn step_virtual_agent<S: Snapshot + ?Sized>(model: &Model, snap: &S) -> AgentState {
     let va = snap.virtual_agent();
+    let attraction = crate::field::goal_force(model.va.lambda, va.pos, model.va.goal);
+    step_virtual_agent_with(model, snap, attraction).0
+}
+
+/// [`step_virtual_agent`] with `attraction` in place of the goal term (the
+/// route follower's pull towards its waypoint, [`crate::agent`]); the
+/// repulsion, damping, pacing and safety filter are the same. Also says
+/// whether the safety filter acted.
+pub fn step_virtual_agent_with<S: Snapshot + ?Sized>(
+    model: &Model,
+    snap: &S,
+    attraction: Vector2<f64>,
+) -> (AgentState, bool) {
+    let va = snap.virtual_agent();
     let p = &model.va;
-    let mut force = crate::field::goal_force(p.lambda, va.pos, p.goal);
+    let mut force = attraction;
     for o in &model.obstacles {
         force += o.force(&p.obstacle_repulsion, va.pos);
     }
@@ -416,10 +666,22 @@ pub fn step_virtual_agent<S: Snapshot + ?Sized>(model: &Model, snap: &S) -> Agen
             vel
         };
     }
-    AgentState {
+    let mut acted = false;
+    if let Some(r) = model.safety_radius {
+        // The agent is never inside an obstacle: it keeps a robot's clearance.
+        let mut cons = crate::safety::Constraints::new();
+        model.obstacle_constraints(va.pos, r, vel.norm(), &mut cons);
+        if !cons.is_empty() {
+            let f = crate::safety::filter(vel, &cons, Some(bound));
+            acted = f.acted;
+            vel = f.v;
+        }
+    }
+    let state = AgentState {
         pos: va.pos + vel * model.dt,
         vel,
-    }
+    };
+    (state, acted)
 }
 
 /// How a robot that lost its coordinator brings itself to a stop: it keeps

@@ -21,12 +21,15 @@
 //! and of runs without NaN states (NaN payloads differ between CPUs; a
 //! robot reporting NaN is rejected anyway).
 
+pub mod agent;
 pub mod design_map;
 pub mod dynamics;
 pub mod faults;
 pub mod field;
 pub mod metrics;
 pub mod obstacle;
+pub mod route;
+pub mod safety;
 pub mod scenario;
 pub mod sim;
 

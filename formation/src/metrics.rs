@@ -96,6 +96,32 @@ pub struct Metrics {
     pub wall_time_s: f64,
     /// Steps per wall-clock second.
     pub ticks_per_second: f64,
+    /// The virtual agent's route (`null` with `route.enabled = false`).
+    pub route: Option<crate::agent::RouteMetrics>,
+    /// What the safety filter and the trail guidance did.
+    pub safety: SafetyMetrics,
+    /// Why the run stalled (`null` unless `stop_reason` is `stalled`).
+    pub stall: Option<crate::agent::Stall>,
+}
+
+/// How often the robots' steps went beyond the plain dynamics
+/// ([`crate::dynamics::step_flags`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct SafetyMetrics {
+    /// Robot steps whose velocity the safety filter changed.
+    pub robot_steps: u64,
+    /// Ticks in which it changed at least one robot's velocity.
+    pub ticks: u64,
+    /// The robots whose velocity it changed at least once.
+    pub robots: Vec<usize>,
+    /// Robot steps whose constraints contradicted each other (the robot
+    /// was already closer than allowed): the clearance is not guaranteed
+    /// there, and the run warns.
+    pub infeasible_steps: u64,
+    /// Robot steps that followed the agent's trail (the agent out of sight).
+    pub guided_steps: u64,
+    /// The robots that followed the trail at least once.
+    pub guided_robots: Vec<usize>,
 }
 
 /// The side-length CV under which a polygon counts as regular again after a
@@ -193,6 +219,9 @@ pub struct Recorder {
     awaiting_reformation: bool,
     scratch_ids: Vec<usize>,
     scratch_pts: Vec<Vector2<f64>>,
+    last_safety_tick: Option<u64>,
+    safety_robots: BTreeSet<usize>,
+    guided_robots: BTreeSet<usize>,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -231,6 +260,9 @@ impl Recorder {
             awaiting_reformation: false,
             scratch_ids: Vec::new(),
             scratch_pts: Vec::new(),
+            last_safety_tick: None,
+            safety_robots: BTreeSet::new(),
+            guided_robots: BTreeSet::new(),
         };
         r.metrics.formation.target_radius = model.design_radius;
         r.write_line(true, "tick,id,x,y,vx,vy");
@@ -395,6 +427,38 @@ impl Recorder {
         summary
     }
 
+    /// Counts what robot `robot`'s step from tick `tick` did
+    /// ([`crate::dynamics::step_flags`] bits).
+    pub fn note_step(&mut self, tick: u64, robot: usize, flags: u32) {
+        use crate::dynamics::step_flags::{GUIDED, SAFETY_ACTED, SAFETY_INFEASIBLE};
+        if flags == 0 {
+            return;
+        }
+        let m = &mut self.metrics.safety;
+        if flags & SAFETY_ACTED != 0 {
+            m.robot_steps += 1;
+            if self.last_safety_tick != Some(tick) {
+                m.ticks += 1;
+                self.last_safety_tick = Some(tick);
+            }
+            self.safety_robots.insert(robot);
+        }
+        if flags & SAFETY_INFEASIBLE != 0 {
+            m.infeasible_steps += 1;
+        }
+        if flags & GUIDED != 0 {
+            m.guided_steps += 1;
+            self.guided_robots.insert(robot);
+        }
+    }
+
+    /// [`Recorder::note_step`] for every slot's flags of one tick.
+    pub fn note_steps(&mut self, tick: u64, flags: &[u32]) {
+        for (id, &f) in flags.iter().enumerate() {
+            self.note_step(tick, id, f);
+        }
+    }
+
     /// The metrics so far (without digest and timing).
     pub fn metrics(&self) -> &Metrics {
         &self.metrics
@@ -425,6 +489,8 @@ impl Recorder {
         m.collisions.robot_robot = m.collisions.robot_robot_pairs.len();
         m.collisions.robot_obstacle_robots = self.ro.into_iter().collect();
         m.collisions.robot_obstacle = m.collisions.robot_obstacle_robots.len();
+        m.safety.robots = self.safety_robots.into_iter().collect();
+        m.safety.guided_robots = self.guided_robots.into_iter().collect();
         m.trace_digest = self
             .hasher
             .finalize()

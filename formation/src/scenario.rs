@@ -5,9 +5,11 @@
 //! *every* problem with its field path (for example `robots.start[3]`), so a
 //! user fixes a file in one pass.
 
+use crate::agent::RouteSettings;
 use crate::dynamics::{AgentState, DampingMode, Model, Pacing, VirtualAgentModel};
 use crate::field::{FpfParams, Repulsion};
 use crate::obstacle::{min_clearance, Obstacle};
+use crate::route::{Route, RouteError, RouteParams};
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -47,6 +49,9 @@ pub struct Scenario {
     /// Stop conditions.
     #[serde(default)]
     pub stop: Stop,
+    /// The virtual agent's route planning and stall detection.
+    #[serde(default)]
+    pub route: RouteSpec,
 }
 
 /// The robots' count, size and start positions.
@@ -131,6 +136,10 @@ pub struct Dynamics {
     /// Optional speed bound (m/s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_speed: Option<f64>,
+    /// The safety filter on every step's velocity: `on` (default) or
+    /// `off` (the paper's plain dynamics).
+    #[serde(default)]
+    pub safety: Safety,
 }
 
 fn default_damping() -> f64 {
@@ -143,6 +152,90 @@ impl Default for Dynamics {
             damping: default_damping(),
             damping_mode: DampingMode::Relative,
             max_speed: None,
+            safety: Safety::On,
+        }
+    }
+}
+
+/// Whether the safety filter bounds each step's velocity
+/// ([`crate::safety`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Safety {
+    /// Every robot keeps its clearance by construction.
+    #[default]
+    On,
+    /// The paper's plain dynamics: the fields alone keep robots apart.
+    Off,
+}
+
+/// The `[route]` table: how the virtual agent's route is planned and when a
+/// run counts as stalled. Every field has a default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RouteSpec {
+    /// Plan a route around the obstacles (default); `false` gives the
+    /// paper's straight goal attraction and no stall detection.
+    #[serde(default = "yes")]
+    pub enabled: bool,
+    /// Length (m) a squeeze through a passage narrower than the formation
+    /// costs against a detour that keeps the formation whole; default: the
+    /// formation's diameter (twice its equilibrium radius).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub squeeze_penalty: Option<f64>,
+    /// A robot's clearance on the route, as a multiple of its radius
+    /// (default 1.2): passages narrower than twice this are impassable.
+    #[serde(default = "default_robot_margin")]
+    pub robot_margin: f64,
+    /// Seconds without progress after which the virtual agent replans, and
+    /// after which the lagging robots count as stalled (default 30).
+    #[serde(default = "default_stall_time")]
+    pub stall_time: f64,
+    /// The progress (m) that counts within `stall_time` (default 0.05).
+    #[serde(default = "default_stall_progress")]
+    pub stall_progress: f64,
+    /// A robot closer than this (m) outside its ring is in place and never
+    /// stalled (default 0.2).
+    #[serde(default = "default_stall_lag")]
+    pub stall_lag: f64,
+    /// Replans allowed before a stalled run stops (default 2).
+    #[serde(default = "default_max_replans")]
+    pub max_replans: u32,
+    /// Bound on the planner's graph (nodes); larger maps are refused.
+    #[serde(default = "default_max_nodes")]
+    pub max_nodes: usize,
+}
+
+fn default_robot_margin() -> f64 {
+    1.2
+}
+fn default_stall_time() -> f64 {
+    30.0
+}
+fn default_stall_progress() -> f64 {
+    0.05
+}
+fn default_stall_lag() -> f64 {
+    0.2
+}
+fn default_max_replans() -> u32 {
+    2
+}
+fn default_max_nodes() -> usize {
+    4000
+}
+
+impl Default for RouteSpec {
+    fn default() -> Self {
+        RouteSpec {
+            enabled: true,
+            squeeze_penalty: None,
+            robot_margin: default_robot_margin(),
+            stall_time: default_stall_time(),
+            stall_progress: default_stall_progress(),
+            stall_lag: default_stall_lag(),
+            max_replans: default_max_replans(),
+            max_nodes: default_max_nodes(),
         }
     }
 }
@@ -418,6 +511,11 @@ impl Scenario {
 
     /// Every problem with the scenario, each with its field path.
     pub fn validate(&self) -> Result<(), Issues> {
+        self.check().map(|_| ())
+    }
+
+    /// [`Scenario::validate`], returning the route it planned.
+    fn check(&self) -> Result<Option<Route>, Issues> {
         let (mut issues, fpf) = self.parameter_issues();
         // Start positions against each other, obstacles and the FPF's reach.
         if issues.is_empty() {
@@ -426,8 +524,16 @@ impl Scenario {
                 Ok(starts) => self.check_starts(&starts, fpf, &mut issues),
             }
         }
+        let mut route = None;
         if issues.is_empty() {
-            Ok(())
+            match self.compile_model().map(|m| self.plan_route(&m)) {
+                Ok(Ok(r)) => route = r,
+                Ok(Err(e)) => issues.push(e),
+                Err(e) => issues.extend(e.0),
+            }
+        }
+        if issues.is_empty() {
+            Ok(route)
         } else {
             Err(Issues(issues))
         }
@@ -548,6 +654,7 @@ impl Scenario {
                 }
             }
         }
+        self.route_issues(&mut issues);
         // Stop.
         check_positive("stop.goal_tolerance", self.stop.goal_tolerance, &mut issues);
         check_non_negative("stop.settle_speed", self.stop.settle_speed, &mut issues);
@@ -605,6 +712,31 @@ impl Scenario {
             }
         }
         (issues, fpf)
+    }
+
+    fn route_issues(&self, issues: &mut Vec<Issue>) {
+        let r = &self.route;
+        if !(r.robot_margin.is_finite() && r.robot_margin >= 1.0) {
+            issues.push(Issue::new(
+                "route.robot_margin",
+                format!(
+                    "must be a finite multiple >= 1 of the robot radius, got {}",
+                    r.robot_margin
+                ),
+            ));
+        }
+        if let Some(p) = r.squeeze_penalty {
+            check_non_negative("route.squeeze_penalty", p, issues);
+        }
+        check_positive("route.stall_time", r.stall_time, issues);
+        check_positive("route.stall_progress", r.stall_progress, issues);
+        check_non_negative("route.stall_lag", r.stall_lag, issues);
+        if r.max_nodes < 2 {
+            issues.push(Issue::new(
+                "route.max_nodes",
+                format!("must be at least 2, got {}", r.max_nodes),
+            ));
+        }
     }
 
     fn check_starts(&self, starts: &[[f64; 2]], fpf: Option<FpfParams>, issues: &mut Vec<Issue>) {
@@ -741,7 +873,7 @@ impl Scenario {
     /// Compiles a *valid* scenario into its model and initial state
     /// (validating it first).
     pub fn compile(&self) -> Result<(Model, InitialState), Issues> {
-        self.validate()?;
+        let route = self.check()?;
         let starts = self.start_positions().map_err(|e| Issues(vec![e]))?;
         let model = self.compile_model()?;
         let init = InitialState {
@@ -750,6 +882,7 @@ impl Scenario {
                 .iter()
                 .map(|p| Some(AgentState::at_rest(*p)))
                 .collect(),
+            route,
         };
         Ok((model, init))
     }
@@ -785,7 +918,17 @@ impl Scenario {
             Some(c) => crate::dynamics::ObstacleGrid::new(&obstacle_reach, c),
             None => Default::default(),
         };
-        let model = Model {
+        let obstacle_boxes = self
+            .obstacles
+            .iter()
+            .map(|o| {
+                let (lo, hi) = o.bounds();
+                [lo[0], lo[1], hi[0], hi[1]]
+            })
+            .collect();
+        let guide_pull = (self.route.enabled && !self.obstacles.is_empty())
+            .then(|| fpf.peak_pull(10.0 / fpf.s1).1);
+        let mut model = Model {
             dt: self.dt,
             fpf,
             robot_repulsion: self.repulsion.robot,
@@ -793,6 +936,7 @@ impl Scenario {
             obstacles: self.obstacles.clone(),
             obstacle_reach,
             obstacle_grid,
+            obstacle_boxes,
             damping: self.dynamics.damping,
             damping_mode: self.dynamics.damping_mode,
             robot_max_speed: self.dynamics.max_speed,
@@ -810,9 +954,70 @@ impl Scenario {
                 }),
             },
             design_radius,
+            robot_radius: self.robots.radius,
+            safety_radius: (self.dynamics.safety == Safety::On)
+                .then_some(self.robots.radius * (1.0 + 1e-9) + 1e-12),
+            guide_pull,
+            route: RouteSettings {
+                enabled: false,
+                params: RouteParams {
+                    robot_clearance: 0.0,
+                    formation_clearance: 0.0,
+                    squeeze_penalty: 0.0,
+                    max_nodes: 0,
+                },
+                stall_ticks: 0,
+                stall_progress: 0.0,
+                stall_lag: 0.0,
+                max_replans: 0,
+            },
             eq_cache: Default::default(),
         };
+        model.route = self.route_settings(&model);
         Ok(model)
+    }
+
+    /// The `[route]` table compiled against the model: the clearances come
+    /// from the robot radius and the formation's equilibrium radius.
+    fn route_settings(&self, model: &Model) -> RouteSettings {
+        let rs = &self.route;
+        let ring = model.equilibrium_radius(self.robots.count);
+        RouteSettings {
+            enabled: rs.enabled,
+            params: RouteParams {
+                robot_clearance: self.robots.radius * rs.robot_margin,
+                formation_clearance: (ring + self.robots.radius)
+                    .max(self.robots.radius * rs.robot_margin),
+                squeeze_penalty: rs.squeeze_penalty.unwrap_or(2.0 * ring),
+                max_nodes: rs.max_nodes,
+            },
+            stall_ticks: (rs.stall_time / self.dt).ceil().min(u64::MAX as f64) as u64,
+            stall_progress: rs.stall_progress,
+            stall_lag: rs.stall_lag,
+            max_replans: rs.max_replans,
+        }
+    }
+
+    /// The virtual agent's route for a valid model (`None` with
+    /// `route.enabled = false`), or why no route reaches the goal.
+    pub fn plan_route(&self, model: &Model) -> Result<Option<Route>, Issue> {
+        if !model.route.enabled {
+            return Ok(None);
+        }
+        let va = &self.virtual_agent;
+        let start = Vector2::new(va.start[0], va.start[1]);
+        let goal = Vector2::new(va.goal[0], va.goal[1]);
+        match crate::agent::plan_from(&model.obstacles, start, goal, &model.route.params) {
+            Ok(r) => Ok(Some(r)),
+            Err(e) => {
+                let path = match &e {
+                    RouteError::StartBlocked { .. } => "virtual_agent.start",
+                    RouteError::TooComplex { .. } => "route.max_nodes",
+                    _ => "virtual_agent.goal",
+                };
+                Err(Issue::new(path, e.to_string()))
+            }
+        }
     }
 }
 
@@ -823,4 +1028,6 @@ pub struct InitialState {
     pub va: AgentState,
     /// Robots by slot id (all members at tick 0).
     pub robots: Vec<Option<AgentState>>,
+    /// The virtual agent's route (`None` with `route.enabled = false`).
+    pub route: Option<Route>,
 }

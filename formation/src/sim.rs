@@ -2,9 +2,9 @@
 //! same inputs and the same order as the multi-process runtime, so that
 //! both give bit-identical trajectories.
 
+use crate::agent::{AgentPlanner, Stall};
 use crate::dynamics::{
-    step_robot, step_robot_among, step_virtual_agent, AgentState, Model, NeighbourGrid,
-    SliceSnapshot, Snapshot,
+    step_robot_detailed, AgentState, Model, NeighbourGrid, SliceSnapshot, Snapshot, Trailed,
 };
 use crate::metrics::{side_cv, Metrics, Recorder};
 use crate::scenario::{Issues, Scenario, Stop};
@@ -22,6 +22,9 @@ pub enum StopReason {
     MaxTicks,
     /// The run was interrupted (signal, lost coordinator, ...).
     Interrupted,
+    /// Neither the virtual agent nor some robot made progress, and replans
+    /// did not help ([`crate::agent`]).
+    Stalled,
 }
 
 impl StopReason {
@@ -31,6 +34,7 @@ impl StopReason {
             StopReason::Settled => "settled",
             StopReason::MaxTicks => "max_ticks",
             StopReason::Interrupted => "interrupted",
+            StopReason::Stalled => "stalled",
         }
     }
 }
@@ -73,6 +77,10 @@ pub struct Simulation {
     /// Robots by slot (`None`: not a member).
     pub robots: Vec<Option<AgentState>>,
     next: Vec<Option<AgentState>>,
+    /// What each robot's last step did ([`crate::dynamics::step_flags`]).
+    pub flags: Vec<u32>,
+    /// The virtual agent's route follower.
+    pub planner: AgentPlanner,
     grid: NeighbourGrid,
     near: Vec<usize>,
 }
@@ -81,11 +89,14 @@ impl Simulation {
     /// A simulation at tick 0 of a valid scenario.
     pub fn new(scenario: &Scenario) -> Result<Simulation, Issues> {
         let (model, init) = scenario.compile()?;
+        let planner = AgentPlanner::new(&model, init.route, init.robots.len());
         Ok(Simulation {
             model,
             tick: 0,
             va: init.va,
             next: init.robots.clone(),
+            flags: vec![0; init.robots.len()],
+            planner,
             robots: init.robots,
             grid: NeighbourGrid::default(),
             near: Vec::new(),
@@ -109,37 +120,51 @@ impl Simulation {
     }
 
     /// Advances every member and the virtual agent by one tick (Jacobi: all
-    /// from the current snapshot).
+    /// from the current snapshot, which carries the agent's trail).
     pub fn step(&mut self) {
+        let plain = SliceSnapshot {
+            va: self.va,
+            robots: &self.robots,
+        };
+        let snap = Trailed {
+            snap: &plain,
+            trail: self.planner.trail(),
+        };
+        let cutoff = self.model.robot_repulsion.cutoff;
+        if let Some(c) = cutoff {
+            self.grid.rebuild(&snap, c);
+        }
+        for id in 0..self.robots.len() {
+            let step = match (self.robots[id], cutoff) {
+                (None, _) => None,
+                // With a cut-off: the members near each robot from a grid,
+                // bit-identical to the full scan a robot process does.
+                (Some(me), Some(_)) => {
+                    self.grid.near(me.pos, &mut self.near);
+                    step_robot_detailed(&self.model, &snap, id, self.near.iter().copied())
+                }
+                (Some(_), None) => {
+                    step_robot_detailed(&self.model, &snap, id, 0..self.robots.len())
+                }
+            };
+            self.next[id] = step.map(|s| s.state);
+            self.flags[id] = step.map_or(0, |s| s.flags);
+        }
+        let va = self.planner.step(&self.model, &plain);
+        std::mem::swap(&mut self.robots, &mut self.next);
+        self.va = va;
+        self.tick += 1;
+    }
+
+    /// The stall monitor's verdict on the current snapshot (see
+    /// [`AgentPlanner::observe`]); call once per tick before stepping.
+    pub fn observe(&mut self, goal_tolerance: f64) -> Option<Stall> {
         let snap = SliceSnapshot {
             va: self.va,
             robots: &self.robots,
         };
-        match self.model.robot_repulsion.cutoff {
-            // With a cut-off: the members near each robot from a grid,
-            // bit-identical to the full scan a robot process does.
-            Some(c) => {
-                self.grid.rebuild(&snap, c);
-                for id in 0..self.robots.len() {
-                    self.next[id] = match self.robots[id] {
-                        Some(me) => {
-                            self.grid.near(me.pos, &mut self.near);
-                            step_robot_among(&self.model, &snap, id, self.near.iter().copied())
-                        }
-                        None => None,
-                    };
-                }
-            }
-            None => {
-                for id in 0..self.robots.len() {
-                    self.next[id] = step_robot(&self.model, &snap, id);
-                }
-            }
-        }
-        let va = step_virtual_agent(&self.model, &snap);
-        std::mem::swap(&mut self.robots, &mut self.next);
-        self.va = va;
-        self.tick += 1;
+        self.planner
+            .observe(&self.model, self.tick, goal_tolerance, &snap)
     }
 }
 
@@ -296,6 +321,7 @@ pub fn simulate_with_faults(
     let mut rec = dir.recorder(scenario, &sim.model);
     let start = Instant::now();
     let mut last_seen: Vec<Option<AgentState>> = vec![None; sim.robots.len()];
+    let mut stall = None;
     let reason = loop {
         for r in plan.restarts.iter().filter(|r| r.tick == sim.tick) {
             let id = r.robot as usize;
@@ -313,6 +339,10 @@ pub fn simulate_with_faults(
         if sim.tick >= scenario.max_ticks {
             break StopReason::MaxTicks;
         }
+        if let Some(s) = sim.observe(scenario.stop.goal_tolerance) {
+            stall = Some(s);
+            break StopReason::Stalled;
+        }
         if !on_tick(sim.tick, &summary) {
             break StopReason::Interrupted;
         }
@@ -322,17 +352,20 @@ pub fn simulate_with_faults(
             last_seen[k.robot as usize] = sim.snapshot().robot(k.robot as usize);
         }
         sim.step();
+        rec.note_steps(tick, &sim.flags);
         for k in plan.kills.iter().filter(|k| k.tick == tick) {
             sim.remove(k.robot as usize);
         }
     };
     let wall = start.elapsed().as_secs_f64();
-    let metrics = rec
+    let mut metrics = rec
         .finish(reason.as_str(), wall)
         .map_err(|source| OutputError::Io {
             path: dir.dir.join("trace.csv"),
             source,
         })?;
+    metrics.route = sim.planner.metrics();
+    metrics.stall = stall;
     dir.write_metrics(&metrics)?;
     Ok(metrics)
 }

@@ -277,16 +277,21 @@ fn reference_with_grid_matches_a_full_scan_for_a_whole_run() {
     let (m, init) = s.compile().expect("compiles");
     let mut robots = init.robots;
     let mut va = init.va;
+    let mut planner = formation::agent::AgentPlanner::new(&m, init.route, robots.len());
     for _ in 0..200 {
         sim.step();
         let snap = SliceSnapshot {
             va,
             robots: &robots,
         };
+        let trailed = formation::dynamics::Trailed {
+            snap: &snap,
+            trail: planner.trail(),
+        };
         let next: Vec<_> = (0..robots.len())
-            .map(|i| step_robot(&m, &snap, i))
+            .map(|i| step_robot(&m, &trailed, i))
             .collect();
-        va = formation::step_virtual_agent(&m, &snap);
+        va = planner.step(&m, &snap);
         robots = next;
         assert_eq!(
             robots.iter().map(|r| bits(*r)).collect::<Vec<_>>(),

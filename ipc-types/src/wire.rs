@@ -15,7 +15,12 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the wire protocol defined in this module. Bump on any layout or semantic change.
 /// Every header/report carries it in its `protocol_version` field.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
+
+/// How many points of the virtual agent's trail (the route points it has
+/// passed, newest last) a snapshot carries; equals `formation::agent::TRAIL_LEN`
+/// (asserted where both are in scope, in the coordinator and the robot).
+pub const TRAIL_LEN: usize = 8;
 
 /// Length in bytes of the scenario hash (SHA-256) carried in headers and reports.
 pub const SCENARIO_HASH_LEN: usize = 32;
@@ -138,11 +143,12 @@ impl From<ReportKind> for u32 {
 /// User header of the snapshot service (`fpf/snapshot`). The payload is a `[RobotSlot]` slice
 /// of length `capacity`, indexed by robot id.
 ///
-/// Layout (104 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4 `kind`,
+/// Layout (240 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4 `kind`,
 /// 8 `tick`, 16 `generation`, 24 `scenario_hash`, 56 `capacity`, 60 `members`, 64 `va_pos`,
-/// 80 `va_vel`, 96 `deadline_ms`, 100 `ordered`.
+/// 80 `va_vel`, 96 `deadline_ms`, 100 `ordered`, 104 `trail`, 232 `trail_len`,
+/// 236 `_reserved`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v1::SnapshotHeader")]
+#[type_name("fpf::v2::SnapshotHeader")]
 #[repr(C)]
 pub struct SnapshotHeader {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -169,6 +175,14 @@ pub struct SnapshotHeader {
     /// when the coordinator published the neighbour-grid order (scenarios
     /// with a robot-robot cut-off), else 0.
     pub ordered: u32,
+    /// The virtual agent's trail `[x, y]`, oldest first; the first
+    /// `trail_len` entries are valid. A robot that cannot see the agent
+    /// heads for the newest one it can see.
+    pub trail: [[f64; 2]; TRAIL_LEN],
+    /// Valid entries of `trail` (at most [`TRAIL_LEN`]).
+    pub trail_len: u32,
+    /// Zero.
+    pub _reserved: u32,
 }
 
 assert_no_padding!(SnapshotHeader {
@@ -183,6 +197,9 @@ assert_no_padding!(SnapshotHeader {
     va_vel: [f64; 2],
     deadline_ms: u32,
     ordered: u32,
+    trail: [[f64; 2]; TRAIL_LEN],
+    trail_len: u32,
+    _reserved: u32,
 });
 
 impl SnapshotHeader {
@@ -198,7 +215,7 @@ impl SnapshotHeader {
 /// 4 `status`, 8 `incarnation`, 16 `pos`, 32 `vel`, 48 `order`, 52 `order_cell`,
 /// 60 `_reserved`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v1::RobotSlot")]
+#[type_name("fpf::v2::RobotSlot")]
 #[repr(C)]
 pub struct RobotSlot {
     /// Robot id (equals the slot index).
@@ -242,10 +259,11 @@ impl RobotSlot {
 
 /// Payload of a per-robot report service (`fpf/report/<id>`).
 ///
-/// Layout (96 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4 `kind`,
-/// 8 `robot`, 12 `pid`, 16 `tick`, 24 `incarnation`, 32 `scenario_hash`, 64 `pos`, 80 `vel`.
+/// Layout (104 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4 `kind`,
+/// 8 `robot`, 12 `pid`, 16 `tick`, 24 `incarnation`, 32 `scenario_hash`, 64 `pos`, 80 `vel`,
+/// 96 `flags`, 100 `_reserved`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v1::Report")]
+#[type_name("fpf::v2::Report")]
 #[repr(C)]
 pub struct Report {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -266,6 +284,12 @@ pub struct Report {
     pub pos: [f64; 2],
     /// New velocity `[vx, vy]`.
     pub vel: [f64; 2],
+    /// What the step did: `formation::dynamics::step_flags` bits (1 the
+    /// safety filter acted, 2 its constraints contradicted, 4 the robot
+    /// followed the trail).
+    pub flags: u32,
+    /// Zero.
+    pub _reserved: u32,
 }
 
 assert_no_padding!(Report {
@@ -278,6 +302,8 @@ assert_no_padding!(Report {
     scenario_hash: [u8; SCENARIO_HASH_LEN],
     pos: [f64; 2],
     vel: [f64; 2],
+    flags: u32,
+    _reserved: u32,
 });
 
 impl Report {
@@ -294,7 +320,7 @@ impl Report {
 /// Layout (56 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4
 /// `coordinator_pid`, 8 `wake`, 12 `_reserved`, 16 `scenario_hash`, 48 `len`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v1::AnnounceHeader")]
+#[type_name("fpf::v2::AnnounceHeader")]
 #[repr(C)]
 pub struct AnnounceHeader {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -329,7 +355,10 @@ mod tests {
 
     #[test]
     fn layouts() {
-        assert_eq!(size_of::<SnapshotHeader>(), 104);
+        assert_eq!(size_of::<SnapshotHeader>(), 240);
+        assert_eq!(offset_of!(SnapshotHeader, trail), 104);
+        assert_eq!(offset_of!(SnapshotHeader, trail_len), 232);
+        assert_eq!(offset_of!(Report, flags), 96);
         assert_eq!(align_of::<SnapshotHeader>(), 8);
         assert_eq!(offset_of!(SnapshotHeader, va_pos), 64);
         assert_eq!(offset_of!(SnapshotHeader, ordered), 100);
@@ -337,7 +366,7 @@ mod tests {
         assert_eq!(offset_of!(RobotSlot, order_cell), 52);
         assert_eq!(offset_of!(RobotSlot, order), 48);
         assert_eq!(offset_of!(RobotSlot, vel), 32);
-        assert_eq!(size_of::<Report>(), 96);
+        assert_eq!(size_of::<Report>(), 104);
         assert_eq!(offset_of!(Report, pos), 64);
         assert_eq!(size_of::<AnnounceHeader>(), 56);
         assert_eq!(offset_of!(AnnounceHeader, len), 48);
@@ -369,17 +398,17 @@ mod tests {
         unsafe {
             assert_eq!(
                 <SnapshotHeader as ZeroCopySend>::type_name(),
-                "fpf::v1::SnapshotHeader"
+                "fpf::v2::SnapshotHeader"
             );
             assert!(<SnapshotHeader as ZeroCopySend>::type_name().starts_with(&v));
             assert_eq!(
                 <RobotSlot as ZeroCopySend>::type_name(),
-                "fpf::v1::RobotSlot"
+                "fpf::v2::RobotSlot"
             );
-            assert_eq!(<Report as ZeroCopySend>::type_name(), "fpf::v1::Report");
+            assert_eq!(<Report as ZeroCopySend>::type_name(), "fpf::v2::Report");
             assert_eq!(
                 <AnnounceHeader as ZeroCopySend>::type_name(),
-                "fpf::v1::AnnounceHeader"
+                "fpf::v2::AnnounceHeader"
             );
         }
     }

@@ -195,6 +195,9 @@ fn snapshot_reports_done_and_cleanup() {
         va_vel: [0.1, 0.2],
         deadline_ms: 50,
         ordered: 0,
+        trail: [[0.5, 0.0]; ipc_types::wire::TRAIL_LEN],
+        trail_len: 1,
+        _reserved: 0,
     };
     let mut sample = snap_pub.loan_slice_uninit(CAPACITY).unwrap();
     *sample.user_header_mut() = header;
@@ -245,6 +248,8 @@ fn snapshot_reports_done_and_cleanup() {
             scenario_hash: s.user_header().scenario_hash,
             pos: [me.pos[0] + 1.0, me.pos[1]],
             vel: me.vel,
+            flags: 0,
+            _reserved: 0,
         };
         drop(s);
         assert_eq!(bot.report_pub.send_copy(report).unwrap(), 1);

@@ -17,8 +17,8 @@
 pub mod wire_snapshot;
 
 use clap::Parser;
-use formation::dynamics::{near_in_order, step_robot_among, SearchHint};
-use formation::{step_robot, Model, Scenario};
+use formation::dynamics::{near_in_order, step_robot_detailed, SearchHint, Step};
+use formation::{Model, Scenario};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::writer::{EntryHandleMutError, WriterCreateError};
 use iceoryx2::prelude::*;
@@ -487,6 +487,8 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
         scenario_hash: me.hash,
         pos,
         vel,
+        flags: 0,
+        _reserved: 0,
     };
     let send_report = |r: Report| -> Result<(), AgentError> {
         report_entry.update_with_copy(r);
@@ -645,11 +647,11 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
             _ => false,
         };
         let stepped = if indexed {
-            step_robot_among(&model, &snap, i, near.iter().copied())
+            step_robot_detailed(&model, &snap, i, near.iter().copied())
         } else {
-            step_robot(&model, &snap, i)
+            step_robot_detailed(&model, &snap, i, 0..slots.len())
         };
-        if let Some(next) = stepped {
+        if let Some(Step { state: next, flags }) = stepped {
             drop(sample);
             last_state = Some(next);
             let mut r = report(
@@ -658,6 +660,7 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
                 [next.pos.x, next.pos.y],
                 [next.vel.x, next.vel.y],
             );
+            r.flags = flags;
             match hook(h.tick, &mut r) {
                 Action::Send => {}
                 Action::Crash => {

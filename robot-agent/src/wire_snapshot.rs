@@ -5,6 +5,9 @@ use formation::{AgentState, Snapshot};
 use ipc_types::{RobotSlot, SlotStatus, SnapshotHeader};
 use nalgebra::Vector2;
 
+// The trail a snapshot carries is the planner's.
+const _: () = assert!(ipc_types::wire::TRAIL_LEN == formation::agent::TRAIL_LEN);
+
 /// A view on one snapshot sample: its header and its slot slice.
 #[derive(Debug, Clone, Copy)]
 pub struct WireSnapshot<'a> {
@@ -24,6 +27,15 @@ impl Snapshot for WireSnapshot<'_> {
 
     fn slots(&self) -> usize {
         self.slots.len()
+    }
+
+    fn trail_len(&self) -> usize {
+        (self.header.trail_len as usize).min(ipc_types::wire::TRAIL_LEN)
+    }
+
+    fn trail_point(&self, k: usize) -> Vector2<f64> {
+        let p = self.header.trail.get(k).copied().unwrap_or_default();
+        Vector2::new(p[0], p[1])
     }
 
     #[inline]
