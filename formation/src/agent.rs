@@ -31,6 +31,10 @@ pub struct RouteSettings {
     pub enabled: bool,
     /// The planner's clearances and bounds.
     pub params: RouteParams,
+    /// The centre distance from a wall inside which the obstacle repulsion
+    /// pushes harder than the FPF can pull (m): passages that leave less
+    /// are avoided when another way exists.
+    pub pull_clearance: f64,
     /// Ticks without progress before a replan or a stop.
     pub stall_ticks: u64,
     /// Progress (m) that counts within `stall_ticks`.
@@ -363,7 +367,13 @@ impl AgentPlanner {
             params.squeeze_penalty = f64::INFINITY;
         }
         // A failed replan (the agent pushed next to a wall) keeps the route.
-        if let Ok(r) = plan_from(&model.obstacles, from, model.va.goal, &params) {
+        if let Ok(r) = plan_from(
+            &model.obstacles,
+            from,
+            model.va.goal,
+            &self.settings,
+            &params,
+        ) {
             self.metrics.replans.push(Replan {
                 tick,
                 reason,
@@ -396,11 +406,31 @@ impl AgentPlanner {
     }
 }
 
-/// [`crate::route::plan`] from an agent at `from`: the agent is a point,
-/// not a robot, so an end closer to an obstacle than a robot's clearance
-/// (but outside it) lowers the clearance the planner requires to what that
-/// end has; the planner still widens the route wherever it can.
+/// [`crate::route::plan`] from an agent at `from`, avoiding passages that
+/// leave less than `settings.pull_clearance` (robots could not be pulled
+/// into them) when another way exists, and taking them when none does.
 pub fn plan_from(
+    obstacles: &[crate::obstacle::Obstacle],
+    from: Vector2<f64>,
+    goal: Vector2<f64>,
+    settings: &RouteSettings,
+    params: &RouteParams,
+) -> Result<Route, crate::route::RouteError> {
+    let mut strict = *params;
+    strict.robot_clearance = strict.robot_clearance.max(settings.pull_clearance);
+    strict.formation_clearance = strict.formation_clearance.max(strict.robot_clearance);
+    match plan_between(obstacles, from, goal, &strict) {
+        Ok(r) => Ok(r),
+        Err(_) if strict != *params => plan_between(obstacles, from, goal, params),
+        Err(e) => Err(e),
+    }
+}
+
+/// [`crate::route::plan`] for a point agent: an end closer to an obstacle
+/// than a robot's clearance (but outside it) lowers the clearance the
+/// planner requires to what that end has; the planner still widens the
+/// route wherever it can.
+fn plan_between(
     obstacles: &[crate::obstacle::Obstacle],
     from: Vector2<f64>,
     goal: Vector2<f64>,

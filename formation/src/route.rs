@@ -37,11 +37,11 @@
 //!   is shorter than `shortest`.
 //! * Otherwise the *squeeze route* is the route at the largest clearance
 //!   `delta*` in `[robot_clearance, formation_clearance]` (bisection to a
-//!   relative `1e-6`) whose length plus `squeeze_penalty` is still below the
-//!   detour's length (any length when there is no detour). Maximising the
-//!   clearance centres the route in the tightest passage it uses, so the
-//!   formation deforms as little as it can; the length condition keeps the
-//!   widening from switching to a route that the detour beats.
+//!   relative `1e-6`) that is less than `squeeze_penalty` longer than
+//!   `shortest`. Maximising the clearance centres the route in the tightest
+//!   passage it uses, so the formation deforms as little as it can; the
+//!   length condition keeps the widening from turning into a half detour
+//!   that hugs the corners of a long wall instead of passing its gap.
 //!
 //! For the wall with a 1 m gap in the tests, the squeeze route is the
 //! straight line through the gap's centre, and the detour goes round a wall
@@ -999,7 +999,7 @@ impl Graph {
         if let Some(d) = detour.as_ref().filter(|d| beats(d, &shortest)) {
             return Ok(d.clone());
         }
-        let limit = detour.as_ref().map(|d| d.length - p.squeeze_penalty);
+        let limit = Some(shortest.length + p.squeeze_penalty);
         let squeeze = self.widest(shortest, limit, p);
         match detour {
             Some(d) if beats(&d, &squeeze) => Ok(d),

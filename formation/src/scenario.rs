@@ -966,6 +966,7 @@ impl Scenario {
                     squeeze_penalty: 0.0,
                     max_nodes: 0,
                 },
+                pull_clearance: 0.0,
                 stall_ticks: 0,
                 stall_progress: 0.0,
                 stall_lag: 0.0,
@@ -991,6 +992,7 @@ impl Scenario {
                 squeeze_penalty: rs.squeeze_penalty.unwrap_or(2.0 * ring),
                 max_nodes: rs.max_nodes,
             },
+            pull_clearance: pull_clearance(model),
             stall_ticks: (rs.stall_time / self.dt).ceil().min(u64::MAX as f64) as u64,
             stall_progress: rs.stall_progress,
             stall_lag: rs.stall_lag,
@@ -1007,7 +1009,8 @@ impl Scenario {
         let va = &self.virtual_agent;
         let start = Vector2::new(va.start[0], va.start[1]);
         let goal = Vector2::new(va.goal[0], va.goal[1]);
-        match crate::agent::plan_from(&model.obstacles, start, goal, &model.route.params) {
+        let r = &model.route;
+        match crate::agent::plan_from(&model.obstacles, start, goal, r, &r.params) {
             Ok(r) => Ok(Some(r)),
             Err(e) => {
                 let path = match &e {
@@ -1019,6 +1022,21 @@ impl Scenario {
             }
         }
     }
+}
+
+/// The smallest distance from a wall beyond which the obstacle repulsion
+/// never pushes harder than the FPF's strongest pull (sampled over the
+/// repulsion's working range): closer, a robot cannot be pulled in.
+fn pull_clearance(model: &Model) -> f64 {
+    let pull = model.fpf.peak_pull(10.0 / model.fpf.s1).1;
+    let rep = &model.obstacle_repulsion;
+    let span = 20.0 / rep.s;
+    let n = 4000;
+    (0..=n)
+        .rev()
+        .map(|k| span * k as f64 / n as f64)
+        .find(|&d| rep.in_range(d) && rep.magnitude(d) > pull)
+        .map_or(0.0, |d| d + span / n as f64)
 }
 
 /// The state at tick 0.

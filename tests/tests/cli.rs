@@ -164,3 +164,67 @@ fn robot_without_coordinator_gives_up_with_its_code() {
     assert!(r.stderr.contains("no coordinator"), "{r}");
     assert_clean(&run_id);
 }
+
+/// The offset-gap map with `obstacles` instead of its wall.
+fn map_with(obstacles: &str, tag: &str) -> std::path::PathBuf {
+    let base = std::fs::read_to_string(scenario("maps/offset_gap.toml")).unwrap();
+    let head = base.split("[[obstacles]]").next().unwrap();
+    let path = temp_dir(tag).join("map.toml");
+    std::fs::write(&path, format!("{head}{obstacles}")).unwrap();
+    path
+}
+
+#[test]
+fn a_goal_no_route_reaches_exits_2_naming_the_obstacles() {
+    // The goal in a closed box.
+    let sc = map_with(
+        "[[obstacles]]\ntype = \"polygon\"\nvertices = [[2.0, -2.0], [6.0, -2.0], [6.0, 2.0], [2.0, 2.0], [2.0, -1.7], [5.7, -1.7], [5.7, 1.7], [2.3, 1.7], [2.3, -1.7], [2.0, -1.7]]\n",
+        "enclosed",
+    );
+    let out = temp_dir("enclosed-out");
+    for args in [
+        vec!["validate"],
+        vec!["simulate", "--out", out.to_str().unwrap()],
+    ] {
+        let cmd = args[0];
+        let mut a = args.clone();
+        a.insert(1, sc.to_str().unwrap());
+        let r = coordinator(&a);
+        r.expect_code(2);
+        assert!(
+            r.stderr.contains("virtual_agent.goal") && r.stderr.contains("obstacles[0]"),
+            "{cmd}: {}",
+            r.stderr
+        );
+    }
+}
+
+#[test]
+fn a_stalled_run_exits_9_and_names_why() {
+    // A 0.14 m slit is the only way into the goal's box: the agent fits,
+    // the robots cannot be pulled in.
+    let sc = map_with(
+        "[[obstacles]]\ntype = \"polygon\"\nvertices = [[1.0, -3.0], [7.0, -3.0], [7.0, -2.7], [1.0, -2.7]]\n\
+         [[obstacles]]\ntype = \"polygon\"\nvertices = [[1.0, 2.7], [7.0, 2.7], [7.0, 3.0], [1.0, 3.0]]\n\
+         [[obstacles]]\ntype = \"polygon\"\nvertices = [[6.7, -2.7], [7.0, -2.7], [7.0, 2.7], [6.7, 2.7]]\n\
+         [[obstacles]]\ntype = \"polygon\"\nvertices = [[1.0, -2.7], [1.3, -2.7], [1.3, -0.07], [1.0, -0.07]]\n\
+         [[obstacles]]\ntype = \"polygon\"\nvertices = [[1.0, 0.07], [1.3, 0.07], [1.3, 2.7], [1.0, 2.7]]\n",
+        "slit",
+    );
+    let out = temp_dir("slit-out");
+    let r = coordinator(&[
+        "simulate",
+        sc.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--no-plots",
+    ]);
+    r.expect_code(9);
+    assert!(r.stdout.contains("stalled at tick"), "{}", r.stdout);
+    let m = metrics(&out);
+    assert_eq!(m["stop_reason"], "stalled");
+    assert!(m["stall"]["reason"]
+        .as_str()
+        .unwrap()
+        .contains("no progress"));
+}

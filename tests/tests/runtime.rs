@@ -291,3 +291,26 @@ fn robots_started_before_the_coordinator_after_a_sigkilled_one_still_run() {
     assert_run_ok(&out2, &reference, 5);
     assert_clean(&rid);
 }
+
+#[test]
+fn a_routed_map_with_trail_guidance_matches_simulate_bit_for_bit() {
+    // The offset gap: the agent follows a route with a gate and a replan,
+    // robots behind the wall follow its trail, all carried in the snapshot.
+    let sc = scenario("maps/offset_gap.toml");
+    let reference = reference_digest(&sc);
+    let out = temp_dir("og");
+    let rid = run_id("og");
+    let r = run(
+        coordinator_run(&sc, &out, &rid)
+            .arg("--spawn")
+            .arg("--no-plots"),
+        T,
+    );
+    r.expect_code(0);
+    let m = assert_run_ok(&out, &reference, 5);
+    assert_eq!(m["reached_goal"], true);
+    assert_eq!(m["collisions"]["robot_obstacle"], 0);
+    assert!(m["safety"]["guided_steps"].as_u64().unwrap() > 0, "{m:#}");
+    assert!(m["route"]["waypoints"].as_array().unwrap().len() > 2);
+    assert_clean(&rid);
+}
