@@ -32,7 +32,7 @@ fn recount(s: &Scenario, trace: &str) -> [usize; 3] {
     let mut counts = [0; 3];
     let mut tick_rows: Vec<(i64, Vector2<f64>)> = Vec::new();
     let mut current = None;
-    let mut flush = |rows: &mut Vec<(i64, Vector2<f64>)>, counts: &mut [usize; 3]| {
+    let flush = |rows: &mut Vec<(i64, Vector2<f64>)>, counts: &mut [usize; 3]| {
         let robots: Vec<Vector2<f64>> = rows
             .iter()
             .filter(|(id, _)| *id >= 0)
