@@ -33,7 +33,7 @@ def row(bin_path: str, scenario: pathlib.Path, out: pathlib.Path) -> str:
         f"| `{scenario.relative_to(ROOT / 'scenarios')}` | {'yes' if m['reached_goal'] else 'no'} "
         f"| {'-' if ttg is None else f'{ttg:.2f} s'} | {c['robot_robot']} / {c['robot_obstacle']} "
         f"| {fmt(m['min_robot_distance'])} / {fmt(m['min_obstacle_clearance'])} "
-        f"| {len(route.get('waypoints', []))} wp, {abs(route.get("length", 0)):.2f} m{' (squeezes)' if route.get('squeezes') else ''} "
+        f"| {len(route.get('waypoints', []))} wp, {abs(route.get('length', 0)):.2f} m{' (squeezes)' if route.get('squeezes') else ''} "
         f"| {len(route.get('replans', []))} | {m['safety']['robot_steps']} | {m['stop_reason']} | {stalled} |"
     )
 
