@@ -313,6 +313,12 @@ pub(crate) enum Mark {
     Box(RGBColor),
     /// A cross.
     Cross(RGBColor),
+    /// A dashed line of the given dash and gap (pixels) and width.
+    Dash(RGBColor, u32, u32, u32),
+    /// A small filled diamond (route gates).
+    Diamond(RGBColor),
+    /// No symbol (text only, on its own line).
+    Blank,
     /// A white contour line on a dark box.
     Contour,
     /// A grey hatched box (infeasible cells).
@@ -351,6 +357,20 @@ pub(crate) fn legend<DB: DrawingBackend>(
                 col.filled(),
             ))?,
             Mark::Cross(col) => panel.draw(&Cross::new(c, 6, col.stroke_width(3)))?,
+            Mark::Dash(col, dash, gap, w) => {
+                let (dash, gap) = (dash.max(1) as i32, gap as i32);
+                let mut x = x0;
+                while x < x0 + 28 {
+                    let end = (x + dash).min(x0 + 28);
+                    panel.draw(&PathElement::new(
+                        vec![(x, y), (end, y)],
+                        col.stroke_width(w),
+                    ))?;
+                    x = end + gap;
+                }
+            }
+            Mark::Diamond(col) => panel.draw(&Polygon::new(diamond_points(c, 6), col.filled()))?,
+            Mark::Blank => {}
             Mark::Contour => {
                 panel.draw(&Rectangle::new(
                     [(x0, y - 8), (x0 + 28, y + 8)],
@@ -393,6 +413,112 @@ fn star_points(c: (i32, i32), r: f64) -> Vec<(i32, i32)> {
             )
         })
         .collect()
+}
+
+/// The corners of a diamond of half-diagonal `r` pixels around `c`.
+fn diamond_points(c: (i32, i32), r: i32) -> Vec<(i32, i32)> {
+    vec![
+        (c.0, c.1 - r),
+        (c.0 + r, c.1),
+        (c.0, c.1 + r),
+        (c.0 - r, c.1),
+    ]
+}
+
+/// Draws a filled diamond of half-diagonal `r` pixels with a white rim at
+/// `c` (data coordinates) if it is inside the view.
+pub(crate) fn draw_diamond<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Xy>,
+    view: &View,
+    c: (f64, f64),
+    r: i32,
+    col: RGBColor,
+) -> DrawResult<DB> {
+    if !view.contains(Vector2::new(c.0, c.1)) {
+        return Ok(());
+    }
+    let pts = diamond_points((0, 0), r);
+    let mut closed = pts.clone();
+    closed.push(pts[0]);
+    area.draw(
+        &(EmptyElement::at(c)
+            + Polygon::new(pts, col.filled())
+            + PathElement::new(closed, WHITE.stroke_width(1))),
+    )
+}
+
+/// Clips a polyline to an axis-aligned box (Liang-Barsky on every
+/// segment): the runs of it inside the box.
+pub(crate) fn clip_polyline(
+    line: &[(f64, f64)],
+    x: &Range<f64>,
+    y: &Range<f64>,
+) -> Vec<Vec<(f64, f64)>> {
+    let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
+    let mut cur: Vec<(f64, f64)> = Vec::new();
+    let close =
+        |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).abs() < 1e-12 && (a.1 - b.1).abs() < 1e-12;
+    for w in line.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let d = (b.0 - a.0, b.1 - a.1);
+        let (mut t0, mut t1) = (0.0f64, 1.0f64);
+        let mut inside = true;
+        for (p, q) in [
+            (-d.0, a.0 - x.start),
+            (d.0, x.end - a.0),
+            (-d.1, a.1 - y.start),
+            (d.1, y.end - a.1),
+        ] {
+            if p == 0.0 {
+                if q < 0.0 {
+                    inside = false;
+                }
+            } else {
+                let r = q / p;
+                if p < 0.0 {
+                    t0 = t0.max(r);
+                } else {
+                    t1 = t1.min(r);
+                }
+            }
+        }
+        if !inside || t0 > t1 {
+            if !cur.is_empty() {
+                out.push(std::mem::take(&mut cur));
+            }
+            continue;
+        }
+        let s = (a.0 + t0 * d.0, a.1 + t0 * d.1);
+        let e = (a.0 + t1 * d.0, a.1 + t1 * d.1);
+        if cur.last().is_some_and(|&l| close(l, s)) {
+            cur.push(e);
+        } else {
+            if !cur.is_empty() {
+                out.push(std::mem::take(&mut cur));
+            }
+            cur.extend([s, e]);
+        }
+        if t1 < 1.0 {
+            out.push(std::mem::take(&mut cur));
+        }
+    }
+    if !cur.is_empty() {
+        out.push(cur);
+    }
+    out.retain(|r| r.len() >= 2);
+    out
+}
+
+/// Draws a dashed polyline clipped to the view.
+pub(crate) fn dashed_clipped<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Xy>,
+    view: &View,
+    (points, dash, gap, style): (Vec<(f64, f64)>, u32, u32, ShapeStyle),
+) -> DrawResult<DB> {
+    for run in clip_polyline(&points, &view.x, &view.y) {
+        dashed(area, (run, dash, gap, style))?;
+    }
+    Ok(())
 }
 
 /// Plotters' f64 x f64 cartesian coordinates.
@@ -644,4 +770,28 @@ fn colour_bar_log<DB: DrawingBackend>(
         ))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn polylines_are_clipped_to_the_box() {
+        let (x, y) = (0.0..1.0, 0.0..1.0);
+        // Inside: unchanged.
+        let inside = [(0.1, 0.1), (0.5, 0.5), (0.9, 0.2)];
+        assert_eq!(clip_polyline(&inside, &x, &y), vec![inside.to_vec()]);
+        // Leaves and comes back: two runs, cut at the border.
+        let out = clip_polyline(&[(0.5, 0.5), (0.5, 2.0), (0.8, 2.0), (0.8, 0.5)], &x, &y);
+        assert_eq!(
+            out,
+            vec![vec![(0.5, 0.5), (0.5, 1.0)], vec![(0.8, 1.0), (0.8, 0.5)]]
+        );
+        // Crosses the box without a vertex in it.
+        let out = clip_polyline(&[(-1.0, 0.5), (2.0, 0.5)], &x, &y);
+        assert_eq!(out, vec![vec![(0.0, 0.5), (1.0, 0.5)]]);
+        // Entirely outside.
+        assert!(clip_polyline(&[(2.0, 2.0), (3.0, 3.0)], &x, &y).is_empty());
+    }
 }

@@ -1,7 +1,7 @@
 //! The figures of one run.
 
-use crate::draw::{self, font, DrawResult, Figure, Mark, View, Xy};
-use crate::run::Run;
+use crate::draw::{self, font, DrawOut, DrawResult, Figure, Mark, View, Xy};
+use crate::run::{Replan, Run};
 use crate::PlotError;
 use nalgebra::Vector2;
 use plotters::coord::Shift;
@@ -24,6 +24,168 @@ const MOMENT_COLOURS: [RGBColor; 5] = [
 const MOMENT_NAMES: [&str; 5] = ["I", "II", "III", "IV", "V"];
 /// What the moments are.
 const MOMENT_WHAT: [&str; 5] = ["before", "approaching", "squeezing", "leaving", "re-formed"];
+
+/// The virtual agent's first planned route and its gates.
+const ROUTE: RGBColor = RGBColor(0, 128, 128);
+/// Dash and gap (px) of the first plan.
+const ROUTE_DASH: (u32, u32) = (12, 6);
+/// Colours of the replanned routes, in turn.
+const REPLAN_COLOURS: [RGBColor; 3] = [
+    RGBColor(200, 30, 140),
+    RGBColor(225, 150, 0),
+    RGBColor(90, 60, 200),
+];
+/// Dash and gap (px) of a replanned route.
+const REPLAN_DASH: (u32, u32) = (4, 4);
+/// Stalled robots' crosses.
+const STALL: RGBColor = RGBColor(130, 0, 0);
+/// At most this many replans get a legend entry of their own.
+const MAX_REPLAN_ENTRIES: usize = 4;
+
+fn replan_colour(i: usize) -> RGBColor {
+    REPLAN_COLOURS[i % REPLAN_COLOURS.len()]
+}
+
+fn path_of(v: &[Vector2<f64>]) -> Vec<(f64, f64)> {
+    v.iter().map(|&w| p(w)).collect()
+}
+
+/// Draws the first planned route (dashed) and the replans `show` accepts
+/// (dashed in their own colours, from where the agent replanned on), and
+/// returns their legend entries (with the gates' of [`draw_gates`]);
+/// `note` gives an optional continuation line of a replan's entry.
+/// Nothing without a route.
+fn draw_route<DB: DrawingBackend>(
+    plot: &DrawingArea<DB, Xy>,
+    view: &View,
+    run: &Run,
+    show: &dyn Fn(&Replan) -> bool,
+    note: &dyn Fn(&Replan) -> Option<String>,
+) -> DrawOut<DB, Vec<(Mark, String)>> {
+    let Some(route) = &run.route else {
+        return Ok(Vec::new());
+    };
+    let mut entries = Vec::new();
+    let (dash, gap) = ROUTE_DASH;
+    if route.waypoints.len() >= 2 {
+        let style = ROUTE.mix(0.9).stroke_width(3);
+        draw::dashed_clipped(plot, view, (path_of(&route.waypoints), dash, gap, style))?;
+        entries.push((Mark::Dash(ROUTE, dash, gap, 3), "route".to_owned()));
+    }
+    if route.gate_points().next().is_some() {
+        entries.push((Mark::Diamond(ROUTE), "route gate".to_owned()));
+    }
+    let shown: Vec<(usize, &Replan)> = route
+        .replans
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| show(r))
+        .collect();
+    let (dash, gap) = REPLAN_DASH;
+    for (n, &(i, r)) in shown.iter().enumerate() {
+        let col = replan_colour(i);
+        if r.waypoints.len() >= 2 {
+            let style = col.stroke_width(2);
+            draw::dashed_clipped(plot, view, (path_of(&r.waypoints), dash, gap, style))?;
+        }
+        let listed = shown.len() <= MAX_REPLAN_ENTRIES || n + 1 < MAX_REPLAN_ENTRIES;
+        if !listed {
+            continue;
+        }
+        let text = format!("replan at t = {:.1} s", r.tick as f64 * run.dt);
+        if r.waypoints.len() >= 2 {
+            entries.push((Mark::Dash(col, dash, gap, 2), text));
+        } else {
+            entries.push((Mark::Blank, format!("{text}:")));
+            entries.push((Mark::None, "none found, route kept".to_owned()));
+        }
+        if let Some(note) = note(r) {
+            entries.push((Mark::None, note));
+        }
+    }
+    if shown.len() > MAX_REPLAN_ENTRIES {
+        let more = shown.len() + 1 - MAX_REPLAN_ENTRIES;
+        entries.push((Mark::Blank, format!("(and {more} more replans)")));
+    }
+    Ok(entries)
+}
+
+/// Marks the route's gates with diamonds of half-diagonal `r` px (drawn
+/// after the paths, so that they stay visible).
+fn draw_gates<DB: DrawingBackend>(
+    plot: &DrawingArea<DB, Xy>,
+    view: &View,
+    run: &Run,
+    r: i32,
+) -> DrawResult<DB> {
+    if let Some(route) = &run.route {
+        for g in route.gate_points() {
+            draw::draw_diamond(plot, view, p(g), r, ROUTE)?;
+        }
+    }
+    Ok(())
+}
+
+/// Marks the robots the stall monitor gave up on with crosses, if the run
+/// stalled at or before `upto` (a tick), and returns the legend entries.
+fn draw_stall<DB: DrawingBackend>(
+    plot: &DrawingArea<DB, Xy>,
+    view: &View,
+    run: &Run,
+    upto: u64,
+    labels: bool,
+) -> DrawOut<DB, Vec<(Mark, String)>> {
+    let Some(stall) = run.stall.as_ref().filter(|s| s.tick <= upto) else {
+        return Ok(Vec::new());
+    };
+    for r in &stall.robots {
+        if !view.contains(r.pos) {
+            continue;
+        }
+        plot.draw(&Cross::new(p(r.pos), 8, STALL.stroke_width(3)))?;
+        if labels {
+            plot.draw(
+                &(EmptyElement::at(p(r.pos))
+                    + Text::new(
+                        format!("robot {} stalled", r.robot),
+                        (12, 2),
+                        font(13.0).color(&STALL),
+                    )),
+            )?;
+        }
+    }
+    if stall.robots.is_empty() {
+        return Ok(Vec::new());
+    }
+    Ok(vec![
+        (Mark::Cross(STALL), "stalled robot".to_owned()),
+        (
+            Mark::None,
+            format!("at t = {:.1} s", stall.tick as f64 * run.dt),
+        ),
+    ])
+}
+
+/// The smallest plotting-area height (px) whose canvas fits `rows` legend
+/// rows, at least `min`.
+fn legend_min_height(rows: f64, min: u32) -> u32 {
+    let need = 24.0 * rows + 16.0 - f64::from(draw::MARGIN + draw::X_LABELS);
+    min.max(need.ceil().max(0.0) as u32)
+}
+
+/// A rough count of the legend rows the route and stall add.
+fn route_legend_rows(run: &Run) -> f64 {
+    let mut rows = 0.0;
+    if let Some(r) = &run.route {
+        rows += 2.0;
+        let n = r.replans.len();
+        rows += 5.0 / 3.0 * n.min(MAX_REPLAN_ENTRIES) as f64;
+    }
+    if run.stall.is_some() {
+        rows += 5.0 / 3.0;
+    }
+    rows
+}
 
 fn stride(n: usize, max: usize) -> usize {
     n.div_ceil(max.max(1)).max(1)
@@ -92,6 +254,13 @@ fn all_positions(run: &Run) -> Vec<Vector2<f64>> {
             pts.push(b);
         }
     }
+    // And the planned routes, and where robots stalled.
+    if let Some(route) = &run.route {
+        pts.extend(route.all_points());
+    }
+    if let Some(stall) = &run.stall {
+        pts.extend(stall.robots.iter().map(|r| r.pos));
+    }
     pts
 }
 
@@ -123,7 +292,12 @@ pub(crate) struct Trajectories<'a> {
 impl<'a> Trajectories<'a> {
     pub(crate) fn new(run: &'a Run) -> Self {
         let pad = 0.35 + run.scenario.robots.radius;
-        let view = View::fit(all_positions(run), pad, (920, 680), (420, 340));
+        let rows = robot_legend(run).len() as f64
+            + 6.0
+            + draw::obstacle_legend(&run.model.obstacles).len() as f64
+            + route_legend_rows(run);
+        let min_h = legend_min_height(rows, 340);
+        let view = View::fit(all_positions(run), pad, (920, 680.max(min_h)), (420, min_h));
         Trajectories { run, view }
     }
 }
@@ -155,8 +329,10 @@ impl Figure for Trajectories<'_> {
                 ))?;
             }
         }
+        let route_entries = draw_route(plot, &self.view, run, &|_| true, &|_| None)?;
         let va_path: Vec<(f64, f64)> = idx.iter().map(|&k| p(run.va[k].pos)).collect();
         draw::dashed(plot, (va_path, 6, 4, draw::VA.stroke_width(2)))?;
+        draw_gates(plot, &self.view, run, 6)?;
         let body = body_px(run, &self.view, 4.0);
         for r in 0..run.slots() {
             if let Some((a, b)) = first_last(run, r) {
@@ -167,6 +343,7 @@ impl Figure for Trajectories<'_> {
         for d in &run.deaths {
             plot.draw(&Cross::new(p(d.pos), 7, BLACK.stroke_width(3)))?;
         }
+        let stall_entries = draw_stall(plot, &self.view, run, u64::MAX, true)?;
         plot.draw(&Circle::new(p(run.va[0].pos), 5, draw::VA.stroke_width(2)))?;
         draw::draw_star(plot, p(run.va[run.va.len() - 1].pos), 11.0)?;
         let mut entries = robot_legend(run);
@@ -178,6 +355,8 @@ impl Figure for Trajectories<'_> {
         if !run.deaths.is_empty() {
             entries.push((Mark::Cross(BLACK), "robot lost".into()));
         }
+        entries.extend(stall_entries);
+        entries.extend(route_entries);
         entries.extend(draw::obstacle_legend(&run.model.obstacles));
         draw::legend(&panel, &entries)
     }
@@ -303,7 +482,14 @@ impl<'a> Passage<'a> {
         for &k in &moments {
             pts.extend(run.robots[k].iter().flatten().map(|s| s.pos));
         }
-        let view = View::fit(pts, 0.45, (1000, 600), (480, 380));
+        let rows = 7.0
+            + draw::obstacle_legend(&run.model.obstacles).len() as f64
+            + route_legend_rows(run)
+            + run.route.as_ref().map_or(0.0, |r| {
+                2.0 / 3.0 * r.replans.len().min(MAX_REPLAN_ENTRIES) as f64
+            });
+        let min_h = legend_min_height(rows, 380);
+        let view = View::fit(pts, 0.45, (1000, 600.max(min_h)), (480, min_h));
         Passage { run, view, moments }
     }
 }
@@ -324,9 +510,22 @@ impl Figure for Passage<'_> {
         let chart = draw::spatial_chart(&area, &self.view)?;
         let plot = chart.plotting_area();
         draw::draw_obstacles(plot, &run.model.obstacles, &self.view)?;
+        // A replan's route only with the moments at or after it.
+        let moment_ticks = self.moments.map(|k| run.ticks[k]);
+        let after = |r: &Replan| -> Vec<&str> {
+            (0..5)
+                .filter(|&m| moment_ticks[m] >= r.tick)
+                .map(|m| MOMENT_NAMES[m])
+                .collect()
+        };
+        let route_entries = draw_route(plot, &self.view, run, &|r| !after(r).is_empty(), &|r| {
+            Some(format!("(moments {})", after(r).join(", ")))
+        })?;
         let idx = sampled(run.ticks.len(), MAX_POINTS);
         let va_path: Vec<(f64, f64)> = idx.iter().map(|&k| p(run.va[k].pos)).collect();
         draw::dashed(plot, (va_path, 6, 4, draw::VA.stroke_width(1)))?;
+        draw_gates(plot, &self.view, run, 6)?;
+        let stall_entries = draw_stall(plot, &self.view, run, u64::MAX, false)?;
         let body = body_px(run, &self.view, 3.0);
         let mut entries = Vec::new();
         for (m, &k) in self.moments.iter().enumerate() {
@@ -386,6 +585,8 @@ impl Figure for Passage<'_> {
         }
         entries.push((Mark::Dashed(draw::VA), "virtual agent path".into()));
         entries.push((Mark::Star, "virtual agent".into()));
+        entries.extend(stall_entries);
+        entries.extend(route_entries);
         entries.extend(draw::obstacle_legend(&run.model.obstacles));
         draw::legend(&panel, &entries)
     }
@@ -746,6 +947,21 @@ fn frame<DB: DrawingBackend>(
         .filter(|&f| f <= k)
         .chain([k])
         .collect();
+    let mut first_plan = false;
+    if let Some(route) = &run.route {
+        // The route in force at this tick, in its colour.
+        let tick = run.ticks[k];
+        let active = route.active_at(tick);
+        let replanned = route
+            .replans
+            .iter()
+            .rposition(|r| r.tick <= tick && !r.waypoints.is_empty());
+        let col = replanned.map_or(ROUTE, replan_colour);
+        if active.len() >= 2 {
+            draw::dashed_clipped(plot, view, (path_of(active), 8, 5, col.stroke_width(2)))?;
+        }
+        first_plan = replanned.is_none();
+    }
     let va_path: Vec<(f64, f64)> = upto.iter().map(|&f| p(run.va[f].pos)).collect();
     plot.draw(&PathElement::new(
         va_path,
@@ -774,7 +990,12 @@ fn frame<DB: DrawingBackend>(
             plot.draw(&Circle::new(p(s.pos), body, draw::robot_colour(r).filled()))?;
         }
     }
+    if first_plan {
+        // The gates belong to the first plan.
+        draw_gates(plot, view, run, 4)?;
+    }
     draw::draw_star(plot, p(run.va[k].pos), 8.0)?;
+    draw_stall(plot, view, run, run.ticks[k], true)?;
     for d in run.deaths.iter().filter(|d| d.index <= k) {
         plot.draw(&Cross::new(p(d.pos), 7, draw::START.stroke_width(3)))?;
         plot.draw(&Text::new(

@@ -110,6 +110,11 @@ pub enum PlotError {
 ///
 /// - `trajectories.svg`: obstacles, every robot's path, the virtual agent's
 ///   path, start (red) and final (green) positions;
+///   with `metrics.json`'s `route` also the planned route (dashed teal),
+///   its gates (diamonds) and each replan's route (dotted, own colour),
+///   and with its `stall` the stalled robots (crosses) — here, in
+///   `passage.svg` (a replan only if some moment is at or after it) and in
+///   the animation (the route in force at each frame);
 /// - `fpf.svg`: the formation potential field around the virtual agent's
 ///   final position with the robots' start and final positions (Fig. 2);
 /// - `passage.svg` (only with obstacles): the polygon at the five moments

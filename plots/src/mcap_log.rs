@@ -162,11 +162,51 @@ fn obstacles_msg(obstacles: &[Obstacle], ns: u64) -> Vec<u8> {
     update.into_bytes()
 }
 
-/// `foxglove.Log` at level ERROR (4).
-fn log_msg(ns: u64, message: &str, name: &str, file: &str) -> Vec<u8> {
+/// `foxglove.Log.Level.WARNING`.
+const WARNING: u64 = 3;
+/// `foxglove.Log.Level.ERROR`.
+const ERROR: u64 = 4;
+
+/// The id of the route's entity on `/route` (stable: each message replaces it).
+pub(crate) const ROUTE_ENTITY: &str = "route";
+
+/// `foxglove.SceneUpdate` with the route entity: a teal line strip
+/// through `waypoints` (z = 0) and a small sphere at each gate.
+fn route_msg(ns: u64, waypoints: &[[f64; 2]], gates: &[[f64; 2]]) -> Vec<u8> {
+    let teal = color(0.0, 0.5, 0.5, 1.0);
+    let mut line = Msg::new()
+        .uint(1, 0) // LINE_STRIP
+        .msg(2, &pose(0.0, 0.0, 0.0))
+        .double(3, 0.03)
+        .uint(4, 0);
+    for w in waypoints {
+        line = line.msg(5, &vector3(w[0], w[1], 0.0));
+    }
+    let line = line.msg(6, &teal);
+    let mut entity = Msg::new()
+        .msg(1, &timestamp(ns))
+        .string(2, FRAME)
+        .string(3, ROUTE_ENTITY)
+        .msg(4, &timestamp(0))
+        .uint(5, 0);
+    for g in gates {
+        let sphere = Msg::new()
+            .msg(1, &pose(g[0], g[1], 0.0))
+            .msg(2, &vector3(0.08, 0.08, 0.08))
+            .msg(3, &teal);
+        entity = entity.msg(9, &sphere);
+    }
+    if waypoints.len() >= 2 {
+        entity = entity.msg(11, &line);
+    }
+    Msg::new().msg(2, &entity).into_bytes()
+}
+
+/// `foxglove.Log` at level `level`.
+fn log_msg(ns: u64, level: u64, message: &str, name: &str, file: &str) -> Vec<u8> {
     Msg::new()
         .msg(1, &timestamp(ns))
-        .uint(2, 4)
+        .uint(2, level)
         .string(3, message)
         .string(4, name)
         .string(5, file)
@@ -249,8 +289,15 @@ impl Log {
 ///   2 cm): once, at the first tick;
 /// - `/metrics` (`formation.TickMetrics`, `plots/proto/TickMetrics.proto`):
 ///   every row of `ticks.csv`;
-/// - `/events` (`foxglove.Log`, level ERROR): robots that vanish from the
-///   trace, and the failures a multi-process run reports in `metrics.json`.
+/// - `/route` (`foxglove.SceneUpdate`, only when `metrics.json` has a
+///   `route`): the virtual agent's planned route as a line strip (and
+///   spheres at its gates) in the entity `route`, at log time 0, and again
+///   at each replan's tick with the route then in force (the same entity
+///   id, so each message replaces the previous route);
+/// - `/events` (`foxglove.Log`): robots that vanish from the trace, the
+///   failures a multi-process run reports in `metrics.json` and a stall
+///   (level ERROR), and each replan (level WARNING: "replanned at tick N:
+///   reason").
 ///
 /// A metadata record `run` holds the scenario name, robot count, `dt` and
 /// the text of `metrics.json`. Chunks are zstd-compressed.
@@ -290,7 +337,41 @@ pub fn write_mcap(out_dir: &Path) -> Result<PathBuf, PlotError> {
     let obstacle_pts = log.channel(cloud_s, "/points/obstacles")?;
     let metrics_ch = log.channel(metrics_s, "/metrics")?;
     let events_ch = log.channel(log_s, "/events")?;
+    let route_ch = match run.route {
+        Some(_) => Some(log.channel(scene_s, "/route")?),
+        None => None,
+    };
     let dt = run.dt;
+
+    // The route at log time 0, then the route in force after each replan
+    // (a failed replan keeps the old one), each replacing the entity
+    // `route`; interleaved with the ticks like the events.
+    let mut routes: Vec<(u64, Vec<u8>)> = Vec::new();
+    if let Some(route) = &run.route {
+        let xy = |v: &[nalgebra::Vector2<f64>]| -> Vec<[f64; 2]> {
+            v.iter().map(|w| [w.x, w.y]).collect()
+        };
+        let gates = xy(&route.gate_points().collect::<Vec<_>>());
+        log.write(
+            route_ch.expect("a route channel"),
+            0,
+            &route_msg(0, &xy(&route.waypoints), &gates),
+        )?;
+        let mut replans: Vec<_> = route.replans.iter().collect();
+        replans.sort_by_key(|r| r.tick);
+        for r in replans {
+            let ns = log_time(r.tick, dt);
+            // Gates belong to the first plan: only with it.
+            let active = route.active_at(r.tick);
+            let g: &[[f64; 2]] = if active == &route.waypoints[..] {
+                &gates
+            } else {
+                &[]
+            };
+            routes.push((r.tick, route_msg(ns, &xy(active), g)));
+        }
+    }
+    let mut next_route = 0;
 
     // Events, in time order, interleaved with the ticks.
     let mut events: Vec<(u64, Vec<u8>)> = Vec::new();
@@ -301,13 +382,52 @@ pub fn write_mcap(out_dir: &Path) -> Result<PathBuf, PlotError> {
             d.robot, d.tick, d.pos.x, d.pos.y
         );
         let name = format!("robot/{}", d.robot);
-        events.push((d.tick, log_msg(ns, &text, &name, "trace.csv")));
+        events.push((d.tick, log_msg(ns, ERROR, &text, &name, "trace.csv")));
     }
     for (robot, tick, entry) in run.reported_failures() {
         let ns = log_time(tick, dt);
         let text = format!("failure of robot {robot} detected at tick {tick}: {entry}");
         let name = format!("robot/{robot}");
-        events.push((tick, log_msg(ns, &text, &name, "metrics.json")));
+        events.push((tick, log_msg(ns, ERROR, &text, &name, "metrics.json")));
+    }
+    if let Some(route) = &run.route {
+        for r in &route.replans {
+            let ns = log_time(r.tick, dt);
+            let text = format!("replanned at tick {}: {}", r.tick, r.reason);
+            let msg = log_msg(ns, WARNING, &text, "virtual_agent/route", "metrics.json");
+            events.push((r.tick, msg));
+        }
+    }
+    if let Some(stall) = &run.stall {
+        let ns = log_time(stall.tick, dt);
+        let robots: Vec<String> = stall
+            .robots
+            .iter()
+            .map(|r| {
+                let mut s = format!("{} at ({:.3}, {:.3})", r.robot, r.pos.x, r.pos.y);
+                if let Some(lag) = r.lag {
+                    s += &format!(" lagging {lag:.3} m");
+                }
+                if let Some(t) = r.stalled_s {
+                    s += &format!(" for {t:.1} s");
+                }
+                s
+            })
+            .collect();
+        let text = format!(
+            "stalled at tick {}: {}; robots {}",
+            stall.tick,
+            stall.reason,
+            if robots.is_empty() {
+                "none recorded".to_owned()
+            } else {
+                robots.join(", ")
+            }
+        );
+        events.push((
+            stall.tick,
+            log_msg(ns, ERROR, &text, "stall", "metrics.json"),
+        ));
     }
     events.sort_by_key(|e| e.0);
     let mut next_event = 0;
@@ -352,6 +472,13 @@ pub fn write_mcap(out_dir: &Path) -> Result<PathBuf, PlotError> {
             log.write(events_ch, log_time(*t, dt), msg)?;
             next_event += 1;
         }
+        if let Some(ch) = route_ch {
+            while next_route < routes.len() && routes[next_route].0 <= tick {
+                let (t, msg) = &routes[next_route];
+                log.write(ch, log_time(*t, dt), msg)?;
+                next_route += 1;
+            }
+        }
     }
     // Rows and events after the last traced tick.
     for row in rows {
@@ -360,6 +487,11 @@ pub fn write_mcap(out_dir: &Path) -> Result<PathBuf, PlotError> {
     }
     for (t, msg) in &events[next_event..] {
         log.write(events_ch, log_time(*t, dt), msg)?;
+    }
+    if let Some(ch) = route_ch {
+        for (t, msg) in &routes[next_route..] {
+            log.write(ch, log_time(*t, dt), msg)?;
+        }
     }
     let mut meta = BTreeMap::new();
     meta.insert("scenario".to_owned(), run.scenario.name.clone());

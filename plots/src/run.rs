@@ -28,6 +28,173 @@ pub(crate) struct Death {
     pub pos: Vector2<f64>,
 }
 
+/// One replan of the virtual agent's route (`metrics.json` `route.replans`).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Replan {
+    pub tick: u64,
+    pub reason: String,
+    /// The new route from the agent's position on; empty when no route
+    /// was found (the old one is kept).
+    pub waypoints: Vec<Vector2<f64>>,
+}
+
+/// The virtual agent's planned route (`metrics.json` `route`).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub(crate) struct Route {
+    /// The first plan, start to goal.
+    pub waypoints: Vec<Vector2<f64>>,
+    /// Indices into `waypoints` of the gates (narrow passages).
+    pub gates: Vec<usize>,
+    /// Every replan, in the order recorded.
+    pub replans: Vec<Replan>,
+}
+
+impl Route {
+    /// The waypoints of the route in force at `tick`: the latest replan at
+    /// or before it that found a route, else the first plan.
+    pub(crate) fn active_at(&self, tick: u64) -> &[Vector2<f64>] {
+        self.replans
+            .iter()
+            .rev()
+            .find(|r| r.tick <= tick && !r.waypoints.is_empty())
+            .map_or(&self.waypoints[..], |r| &r.waypoints[..])
+    }
+
+    /// The gates' positions.
+    pub(crate) fn gate_points(&self) -> impl Iterator<Item = Vector2<f64>> + '_ {
+        self.gates
+            .iter()
+            .filter_map(|&g| self.waypoints.get(g).copied())
+    }
+
+    /// Every waypoint of every plan.
+    pub(crate) fn all_points(&self) -> impl Iterator<Item = Vector2<f64>> + '_ {
+        self.waypoints
+            .iter()
+            .chain(self.replans.iter().flat_map(|r| r.waypoints.iter()))
+            .copied()
+    }
+}
+
+/// A robot the stall monitor gave up on (`metrics.json` `stall.robots`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct StalledRobot {
+    pub robot: u64,
+    pub pos: Vector2<f64>,
+    /// How far it lagged behind its place (m), if recorded.
+    pub lag: Option<f64>,
+    /// For how long it made no progress (s), if recorded.
+    pub stalled_s: Option<f64>,
+}
+
+/// Why and where a run stalled (`metrics.json` `stall`).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Stall {
+    pub tick: u64,
+    pub reason: String,
+    pub robots: Vec<StalledRobot>,
+}
+
+fn point(v: &serde_json::Value) -> Option<Vector2<f64>> {
+    let a = v.as_array()?;
+    match a.as_slice() {
+        [x, y] => {
+            let p = Vector2::new(x.as_f64()?, y.as_f64()?);
+            (p.x.is_finite() && p.y.is_finite()).then_some(p)
+        }
+        _ => None,
+    }
+}
+
+/// A list of `[x, y]` points; `None` if any entry is not one.
+fn points(v: Option<&serde_json::Value>) -> Option<Vec<Vector2<f64>>> {
+    match v {
+        None | Some(serde_json::Value::Null) => Some(Vec::new()),
+        Some(v) => v.as_array()?.iter().map(point).collect(),
+    }
+}
+
+/// The `route` of `metrics.json`; `None` when missing, `null` or malformed
+/// (then with a warning).
+pub(crate) fn parse_route(metrics: &serde_json::Value) -> Option<Route> {
+    let v = metrics.get("route").filter(|v| !v.is_null())?;
+    let parse = || -> Option<Route> {
+        let waypoints = points(v.get("waypoints"))?;
+        let gates = match v.get("gates") {
+            None | Some(serde_json::Value::Null) => Vec::new(),
+            Some(g) => g
+                .as_array()?
+                .iter()
+                .map(|g| g.as_u64().map(|g| g as usize))
+                .collect::<Option<_>>()?,
+        };
+        let replans = match v.get("replans") {
+            None | Some(serde_json::Value::Null) => Vec::new(),
+            Some(r) => r
+                .as_array()?
+                .iter()
+                .map(|r| {
+                    Some(Replan {
+                        tick: r.get("tick")?.as_u64()?,
+                        reason: r
+                            .get("reason")
+                            .and_then(|s| s.as_str())
+                            .unwrap_or("")
+                            .to_owned(),
+                        waypoints: points(r.get("waypoints"))?,
+                    })
+                })
+                .collect::<Option<_>>()?,
+        };
+        Some(Route {
+            waypoints,
+            gates,
+            replans,
+        })
+    };
+    let route = parse();
+    if route.is_none() {
+        tracing::warn!("metrics.json: malformed `route`; not drawn");
+    }
+    route
+}
+
+/// The `stall` of `metrics.json`; `None` when missing, `null` or malformed.
+pub(crate) fn parse_stall(metrics: &serde_json::Value) -> Option<Stall> {
+    let v = metrics.get("stall").filter(|v| !v.is_null())?;
+    let parse = || -> Option<Stall> {
+        let robots = match v.get("robots") {
+            None | Some(serde_json::Value::Null) => Vec::new(),
+            Some(r) => r
+                .as_array()?
+                .iter()
+                .map(|r| {
+                    Some(StalledRobot {
+                        robot: r.get("robot")?.as_u64()?,
+                        pos: point(r.get("pos")?)?,
+                        lag: r.get("lag").and_then(|v| v.as_f64()),
+                        stalled_s: r.get("stalled_s").and_then(|v| v.as_f64()),
+                    })
+                })
+                .collect::<Option<_>>()?,
+        };
+        Some(Stall {
+            tick: v.get("tick")?.as_u64()?,
+            reason: v
+                .get("reason")
+                .and_then(|s| s.as_str())
+                .unwrap_or("")
+                .to_owned(),
+            robots,
+        })
+    };
+    let stall = parse();
+    if stall.is_none() {
+        tracing::warn!("metrics.json: malformed `stall`; not drawn");
+    }
+    stall
+}
+
 /// A run read back from its output directory.
 pub(crate) struct Run {
     pub scenario: Scenario,
@@ -45,6 +212,11 @@ pub(crate) struct Run {
     pub deaths: Vec<Death>,
     /// `metrics.json` (`Null` when missing).
     pub metrics: serde_json::Value,
+    /// The virtual agent's planned route (`None`: routing disabled, or an
+    /// older run).
+    pub route: Option<Route>,
+    /// Where the run stalled, if it did.
+    pub stall: Option<Stall>,
 }
 
 fn read(path: &Path) -> Result<String, PlotError> {
@@ -232,6 +404,8 @@ impl Run {
             Err(_) => serde_json::Value::Null,
         };
         let deaths = find_deaths(&ticks, &robots);
+        let route = parse_route(&metrics);
+        let stall = parse_stall(&metrics);
         Ok(Run {
             dt: scenario.dt,
             scenario,
@@ -242,6 +416,8 @@ impl Run {
             rows,
             deaths,
             metrics,
+            route,
+            stall,
         })
     }
 
@@ -338,4 +514,49 @@ fn find_deaths(ticks: &[u64], robots: &[Vec<Option<AgentState>>]) -> Vec<Death> 
     }
     out.sort_by_key(|d| d.tick);
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn route_and_stall_from_metrics() {
+        assert_eq!(parse_route(&json!({})), None);
+        assert_eq!(parse_route(&json!({"route": null})), None);
+        assert_eq!(parse_route(&serde_json::Value::Null), None);
+        assert_eq!(
+            parse_route(&json!({"route": {"waypoints": [[0, "x"]]}})),
+            None
+        );
+        let m = json!({
+            "route": {
+                "waypoints": [[-4.0, 0.0], [0.0, 1.6], [4.0, 0.0]],
+                "gates": [1, 7],
+                "replans": [
+                    {"tick": 50, "reason": "a", "waypoints": [[-1.0, 0.0], [4.0, 0.0]]},
+                    {"tick": 90, "reason": "b", "waypoints": []}
+                ]
+            },
+            "stall": {"tick": 99, "reason": "r", "robots": [{"robot": 3, "pos": [1.0, 2.0], "lag": 0.4}]}
+        });
+        let r = parse_route(&m).expect("route");
+        assert_eq!(r.waypoints.len(), 3);
+        assert_eq!(
+            r.gate_points().collect::<Vec<_>>(),
+            [Vector2::new(0.0, 1.6)]
+        );
+        assert_eq!(r.replans.len(), 2);
+        assert_eq!(r.active_at(49).len(), 3);
+        assert_eq!(r.active_at(50).len(), 2);
+        // A failed replan keeps the route in force.
+        assert_eq!(r.active_at(1000).len(), 2);
+        assert_eq!(r.all_points().count(), 5);
+        let s = parse_stall(&m).expect("stall");
+        assert_eq!((s.tick, s.robots.len()), (99, 1));
+        assert_eq!(s.robots[0].pos, Vector2::new(1.0, 2.0));
+        assert_eq!((s.robots[0].lag, s.robots[0].stalled_s), (Some(0.4), None));
+        assert_eq!(parse_stall(&json!({"stall": null})), None);
+    }
 }

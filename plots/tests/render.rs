@@ -525,6 +525,10 @@ fn mcap_schemas_are_protobuf_file_descriptor_sets() {
 #[test]
 fn mcap_round_trip() {
     let dir = short_run("mcap", 300);
+    // Without a route (see `mcap_route_replans_and_stall` for one).
+    edit_metrics(&dir, |m| {
+        m.remove("route");
+    });
     let path = write_mcap(&dir).expect("mcap");
     assert_eq!(path, dir.join("run.mcap"));
     let data = std::fs::read(&path).unwrap();
@@ -672,6 +676,12 @@ fn mcap_round_trip() {
     assert_eq!(last["/virtual_agent/pose"], 3_000_000_000);
     let stats = summary.stats.expect("statistics");
     assert_eq!(stats.message_count, 9 * ticks + 2);
+    // Every message decodes against its channel's schema.
+    let decoded = decode_all(&data);
+    assert_eq!(
+        decoded.values().map(Vec::len).sum::<usize>() as u64,
+        9 * ticks + 2
+    );
 }
 
 #[test]
@@ -740,4 +750,414 @@ fn bad_run_directories_are_errors_not_panics() {
         render_run(&run, &PlotOptions::default()),
         Err(PlotError::Scenario { .. })
     ));
+}
+
+/// Rewrites the run's `metrics.json` with `f`.
+fn edit_metrics(dir: &Path, f: impl FnOnce(&mut serde_json::Map<String, serde_json::Value>)) {
+    let p = dir.join("metrics.json");
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    f(m.as_object_mut().expect("metrics.json is an object"));
+    std::fs::write(&p, serde_json::to_string_pretty(&m).unwrap()).unwrap();
+}
+
+/// `(x, y)` of trace id `id` at `tick`.
+fn trace_pos(dir: &Path, tick: u64, id: i64) -> [f64; 2] {
+    let trace = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+    trace
+        .lines()
+        .skip(1)
+        .find_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].parse::<u64>().ok()? == tick && f[1].parse::<i64>().ok()? == id)
+                .then(|| [f[2].parse().unwrap(), f[3].parse().unwrap()])
+        })
+        .expect("traced")
+}
+
+/// A run with a synthetic route (see [`routed_run`]).
+struct Routed {
+    dir: PathBuf,
+    /// The replans' ticks: one that found a detour (at moment II), one
+    /// that found nothing, so the route is kept (at moment IV), and one
+    /// after the trace's end (after every moment).
+    replans: [u64; 3],
+    /// The stall's tick.
+    stall: u64,
+}
+
+/// Seconds of `tick` at the narrow passage's dt, as the figures print them.
+fn secs(tick: u64) -> String {
+    format!("{:.1}", tick as f64 * 0.01)
+}
+
+/// The narrow passage through the gap (3500 ticks) whose `metrics.json`
+/// holds a synthetic route through the gap (5 waypoints, a gate at the
+/// gap), three replans and a stall of robot 3.
+fn routed_run(name: &str) -> Routed {
+    let dir = short_run(name, 3500);
+    // The moments of the passage figure, from the run's own deviation.
+    let rows = std::fs::read_to_string(dir.join("ticks.csv")).unwrap();
+    let (ticks, dev): (Vec<u64>, Vec<f64>) = rows
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].parse::<u64>().unwrap(), f[5].parse::<f64>().unwrap())
+        })
+        .unzip();
+    assert!(rows.starts_with("tick,t,members,min_robot_distance,min_obstacle_clearance,deviation"));
+    let m = plots::five_moments(&ticks, &dev);
+    assert!(m[0] > 0 && m[4] < 3400, "moments {m:?}");
+    let replans = [m[1], m[3], 5000];
+    let stall = 3400;
+    let from = trace_pos(&dir, replans[0], -1);
+    let stuck = trace_pos(&dir, stall, 3);
+    edit_metrics(&dir, |m| {
+        m.insert(
+            "route".into(),
+            serde_json::json!({
+                "waypoints": [[-4.0, 0.0], [-0.3, 0.0], [0.0, 0.0], [0.3, 0.0], [4.0, 0.0]],
+                "gates": [2],
+                "length": 8.0, "clearance": 0.45, "squeezes": true,
+                "agent_path_length": 2.0, "agent_safety_ticks": 0,
+                "replans": [
+                    {"tick": replans[0], "reason": "the virtual agent made no progress",
+                     "waypoints": [from, [-1.0, -0.25], [0.0, -0.1], [4.0, 0.0]], "squeezes": true},
+                    {"tick": replans[1], "reason": "no route from here",
+                     "waypoints": [], "squeezes": false},
+                    {"tick": replans[2], "reason": "late",
+                     "waypoints": [[-2.0, 0.5], [4.0, 0.0]], "squeezes": false}
+                ]
+            }),
+        );
+        m.insert(
+            "stall".into(),
+            serde_json::json!({
+                "tick": stall,
+                "reason": "the robots lagging behind their places came no closer for 30.0 s",
+                "robots": [{"robot": 3, "pos": stuck, "lag": 0.4, "stalled_s": 30.0}]
+            }),
+        );
+    });
+    Routed {
+        dir,
+        replans,
+        stall,
+    }
+}
+
+/// The trimmed contents of the `<text>` elements of an SVG.
+fn svg_texts(svg: &str) -> Vec<String> {
+    svg.split("<text")
+        .skip(1)
+        .filter_map(|t| {
+            let body = &t[t.find('>')? + 1..];
+            Some(body[..body.find("</text>")?].trim().to_owned())
+        })
+        .collect()
+}
+
+/// The route's colour in the SVG figures (teal).
+const ROUTE_STROKE: &str = "stroke=\"#008080\"";
+
+#[test]
+fn a_planned_route_is_drawn() {
+    let Routed {
+        dir,
+        replans,
+        stall,
+    } = routed_run("route");
+    let files = render_run(&dir, &PlotOptions { png: true }).expect("render");
+    assert_eq!(files.len(), 2 * FIGURES.len() + 1);
+    let plots = dir.join("plots");
+    assert_gif(&plots.join("run.gif"));
+    for f in ["trajectories", "passage"] {
+        let svg = plots.join(format!("{f}.svg"));
+        assert_svg(&svg);
+        assert_png(&plots.join(format!("{f}.png")));
+        let text = std::fs::read_to_string(&svg).unwrap();
+        let texts = svg_texts(&text);
+        for want in [
+            "route".to_owned(),
+            "route gate".to_owned(),
+            "stalled robot".to_owned(),
+            format!("at t = {} s", secs(stall)),
+            // The replan that found a route and the failed one.
+            format!("replan at t = {} s", secs(replans[0])),
+            format!("replan at t = {} s:", secs(replans[1])),
+            "none found, route kept".to_owned(),
+        ] {
+            assert!(texts.contains(&want), "{f}: no {want:?} in {texts:?}");
+        }
+        // The dashed route: many teal dashes.
+        let dashes = text.matches(ROUTE_STROKE).count();
+        assert!(dashes >= 20, "{f}: {dashes} teal route dashes");
+    }
+    let traj = svg_texts(&std::fs::read_to_string(plots.join("trajectories.svg")).unwrap());
+    let passage = svg_texts(&std::fs::read_to_string(plots.join("passage.svg")).unwrap());
+    // The replan after the trace's end: in the trajectories, not with the
+    // five moments (all before it).
+    let late = format!("replan at t = {} s", secs(replans[2]));
+    assert!(traj.contains(&late), "{traj:?}");
+    assert!(!passage.iter().any(|t| t.contains(&late)), "{passage:?}");
+    assert!(traj.iter().any(|t| t == "robot 3 stalled"));
+    // With the moments a replan is listed with the moments after it.
+    assert!(
+        passage.iter().any(|t| t.starts_with("(moments ")),
+        "{passage:?}"
+    );
+}
+
+#[test]
+fn a_run_without_a_route_draws_none() {
+    let dir = routed_run("no-route").dir;
+    // `null` (routing disabled) and missing (older runs) alike.
+    for missing in [false, true] {
+        edit_metrics(&dir, |m| {
+            if missing {
+                m.remove("route");
+                m.remove("stall");
+            } else {
+                m.insert("route".into(), serde_json::Value::Null);
+                m.insert("stall".into(), serde_json::Value::Null);
+            }
+        });
+        render_run(&dir, &PlotOptions::default()).expect("render");
+        for f in ["trajectories", "passage"] {
+            let svg = dir.join(format!("plots/{f}.svg"));
+            assert_svg(&svg);
+            let text = std::fs::read_to_string(&svg).unwrap();
+            let texts = svg_texts(&text);
+            assert!(texts.iter().any(|t| t == "virtual agent path"), "{f}");
+            assert!(
+                !texts.iter().any(|t| t.starts_with("route")),
+                "{f}: a route legend"
+            );
+            assert!(!text.contains("replan"), "{f}: a replan legend");
+            assert!(!text.contains("stalled"), "{f}: a stall");
+            assert!(!text.contains(ROUTE_STROKE), "{f}: a route drawn");
+        }
+        let data = std::fs::read(write_mcap(&dir).expect("mcap")).unwrap();
+        let summary = mcap::Summary::read(&data).unwrap().expect("summary");
+        assert!(summary.channels.values().all(|c| c.topic != "/route"));
+    }
+    // No metrics.json at all.
+    std::fs::remove_file(dir.join("metrics.json")).unwrap();
+    render_run(&dir, &PlotOptions::default()).expect("render");
+    write_mcap(&dir).expect("mcap");
+}
+
+/// The fields of the messages of a FileDescriptorSet, by full name
+/// (`.package.Message`): field number to (label, type, type name).
+type Schema = BTreeMap<String, BTreeMap<u32, (u64, u64, String)>>;
+
+fn schema_of(set: &[u8]) -> Schema {
+    fn message(prefix: &str, m: &[u8], out: &mut Schema) {
+        let name = format!("{prefix}.{}", string(m, 1));
+        let mut fields = BTreeMap::new();
+        for f in all(m, 2) {
+            let Wire::Len(f) = f else { panic!("{f:?}") };
+            let number = u32::try_from(uint(f, 3)).unwrap();
+            fields.insert(number, (uint(f, 4), uint(f, 5), string(f, 6)));
+        }
+        for n in all(m, 3) {
+            let Wire::Len(n) = n else { panic!("{n:?}") };
+            message(&name, n, out);
+        }
+        out.insert(name, fields);
+    }
+    let mut out = Schema::new();
+    for file in all(set, 1) {
+        let Wire::Len(file) = file else {
+            panic!("{file:?}")
+        };
+        let package = string(file, 2);
+        let prefix = if package.is_empty() {
+            String::new()
+        } else {
+            format!(".{package}")
+        };
+        for m in all(file, 4) {
+            let Wire::Len(m) = m else { panic!("{m:?}") };
+            message(&prefix, m, &mut out);
+        }
+    }
+    out
+}
+
+/// Checks that `b` decodes as the message `name` of `schema`: every field
+/// is declared, with its wire type, singular fields at most once, strings
+/// UTF-8 and sub-messages (recursively) valid.
+fn check_message(schema: &Schema, name: &str, b: &[u8]) -> Result<(), String> {
+    let decl = schema.get(name).ok_or(format!("no message {name}"))?;
+    let mut seen = Vec::new();
+    for (number, wire) in fields(b) {
+        let (label, ty, type_name) = decl
+            .get(&number)
+            .ok_or(format!("{name}: undeclared field {number}"))?;
+        let repeated = *label == 3;
+        if !repeated {
+            if seen.contains(&number) {
+                return Err(format!("{name}: singular field {number} repeated"));
+            }
+            seen.push(number);
+        }
+        let ok = match (ty, wire) {
+            (3 | 4 | 5 | 8 | 13 | 14 | 17 | 18, Wire::Varint(_)) => true,
+            (1 | 6 | 16, Wire::Fixed64(_)) => true,
+            (2 | 7 | 15, Wire::Fixed32(_)) => true,
+            (9, Wire::Len(s)) => std::str::from_utf8(s).is_ok(),
+            (12, Wire::Len(_)) => true,
+            (11, Wire::Len(s)) => {
+                check_message(schema, type_name, s)?;
+                true
+            }
+            // A packed repeated scalar.
+            (_, Wire::Len(_)) => repeated && !matches!(ty, 9 | 11 | 12),
+            _ => false,
+        };
+        if !ok {
+            return Err(format!("{name}: field {number} of type {ty} as {wire:?}"));
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn the_schema_check_rejects_what_it_should() {
+    let dir = short_run("schema-check", 5);
+    let data = std::fs::read(write_mcap(&dir).expect("mcap")).unwrap();
+    let summary = mcap::Summary::read(&data).unwrap().expect("summary");
+    let log = summary
+        .schemas
+        .values()
+        .find(|s| s.name == "foxglove.Log")
+        .expect("Log schema");
+    let schema = schema_of(&log.data);
+    let good = [0x10, 0x03, 0x1a, 0x02, b'h', b'i'];
+    assert_eq!(check_message(&schema, ".foxglove.Log", &good), Ok(()));
+    for bad in [
+        &[0x10, 0x03, 0x10, 0x04][..],       // level twice
+        &[0x78, 0x01][..],                   // field 15
+        &[0x1a, 0x02, 0xff, 0xfe][..],       // message not UTF-8
+        &[0x11, 0, 0, 0, 0, 0, 0, 0, 0][..], // level as a double
+        &[0x0a, 0x02, 0x28, 0x01][..],       // Timestamp field 5
+    ] {
+        assert!(
+            check_message(&schema, ".foxglove.Log", bad).is_err(),
+            "{bad:?}"
+        );
+    }
+}
+
+/// Checks every message of an MCAP file against its channel's schema and
+/// returns the messages by topic as (log time, data).
+fn decode_all(data: &[u8]) -> BTreeMap<String, Vec<(u64, Vec<u8>)>> {
+    let mut schemas: BTreeMap<String, Schema> = BTreeMap::new();
+    let mut out: BTreeMap<String, Vec<(u64, Vec<u8>)>> = BTreeMap::new();
+    for m in mcap::MessageStream::new(data).unwrap() {
+        let m = m.unwrap();
+        let s = m.channel.schema.as_ref().expect("a schema");
+        assert_eq!(s.encoding, "protobuf");
+        let schema = schemas
+            .entry(s.name.clone())
+            .or_insert_with(|| schema_of(&s.data));
+        check_message(schema, &format!(".{}", s.name), &m.data)
+            .unwrap_or_else(|e| panic!("{}: {e}", m.channel.topic));
+        out.entry(m.channel.topic.clone())
+            .or_default()
+            .push((m.log_time, m.data.to_vec()));
+    }
+    out
+}
+
+#[test]
+fn mcap_route_replans_and_stall() {
+    let Routed {
+        dir,
+        replans,
+        stall,
+    } = routed_run("mcap-route");
+    let ns = |tick: u64| tick * 10_000_000;
+    let data = std::fs::read(write_mcap(&dir).expect("mcap")).unwrap();
+    let summary = mcap::Summary::read(&data).unwrap().expect("summary");
+    let route_ch = summary
+        .channels
+        .values()
+        .find(|c| c.topic == "/route")
+        .expect("a /route channel");
+    assert_eq!(
+        route_ch.schema.as_ref().map(|s| s.name.as_str()),
+        Some("foxglove.SceneUpdate")
+    );
+    let topics = decode_all(&data);
+    // The first plan at 0; then the detour; the failed replan keeps it;
+    // then the late one (after the trace).
+    let routes = &topics["/route"];
+    let times: Vec<u64> = routes.iter().map(|r| r.0).collect();
+    assert_eq!(times, [0, ns(replans[0]), ns(replans[1]), ns(replans[2])]);
+    let from = trace_pos(&dir, replans[0], -1);
+    let mut points = Vec::new();
+    for (t, b) in routes {
+        assert!(all(b, 1).is_empty(), "no deletions");
+        let entities = all(b, 2);
+        assert_eq!(entities.len(), 1);
+        let Wire::Len(e) = entities[0] else { panic!() };
+        assert_eq!(string(e, 3), "route", "a stable entity id");
+        assert_eq!(string(e, 2), "world");
+        assert_eq!(stamp_ns(sub(e, 1)), *t);
+        assert_eq!(stamp_ns(sub(e, 4)), 0, "no lifetime: until replaced");
+        let lines = all(e, 11);
+        assert_eq!(lines.len(), 1);
+        let Wire::Len(line) = lines[0] else { panic!() };
+        assert_eq!(uint(line, 1), 0, "LINE_STRIP");
+        let pts: Vec<[f64; 2]> = all(line, 5)
+            .into_iter()
+            .map(|w| {
+                let Wire::Len(p) = w else { panic!() };
+                [double(p, 1).unwrap(), double(p, 2).unwrap()]
+            })
+            .collect();
+        points.push((pts, all(e, 9).len()));
+    }
+    let counts: Vec<(usize, usize)> = points.iter().map(|(p, g)| (p.len(), *g)).collect();
+    // (points, gate spheres)
+    assert_eq!(counts, [(5, 1), (4, 0), (4, 0), (2, 0)]);
+    assert_eq!(points[0].0[2], [0.0, 0.0]);
+    assert_eq!(
+        points[1].0[0], from,
+        "the detour starts where the agent was"
+    );
+    assert_eq!(points[1].0, points[2].0, "a failed replan keeps the route");
+
+    let events: Vec<(u64, u64, String)> = topics["/events"]
+        .iter()
+        .map(|(t, b)| (*t, uint(b, 2), string(b, 3)))
+        .collect();
+    assert_eq!(events.len(), 4, "{events:?}");
+    assert_eq!(events[0].0, ns(replans[0]));
+    assert_eq!(events[0].1, 3, "WARNING");
+    assert_eq!(
+        events[0].2,
+        format!(
+            "replanned at tick {}: the virtual agent made no progress",
+            replans[0]
+        )
+    );
+    assert!(events[1]
+        .2
+        .starts_with(&format!("replanned at tick {}: no route", replans[1])));
+    assert_eq!(events[2].0, ns(stall));
+    assert_eq!(events[2].1, 4, "ERROR");
+    assert!(
+        events[2]
+            .2
+            .starts_with(&format!("stalled at tick {stall}: the robots lagging"))
+            && events[2].2.contains("; robots 3 at ("),
+        "{}",
+        events[2].2
+    );
+    assert_eq!(events[3].0, ns(replans[2]));
+    assert!(events[3].2.starts_with("replanned at tick 5000: late"));
 }
