@@ -583,7 +583,7 @@ mod tests {
 
     #[test]
     fn a_wait_times_out_without_a_broadcast() {
-        let r = run("d");
+        let r = run("e");
         let p = WakePage::create(&r, 1).expect("create");
         let t0 = std::time::Instant::now();
         assert_eq!(
