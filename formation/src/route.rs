@@ -42,6 +42,9 @@
 //!   passage it uses, so the formation deforms as little as it can; the
 //!   length condition keeps the widening from turning into a half detour
 //!   that hugs the corners of a long wall instead of passing its gap.
+//! * The detour is still taken if it is at most `squeeze_penalty` longer
+//!   than that squeeze route: the penalty prices the squeeze actually
+//!   made.
 //!
 //! For the wall with a 1 m gap in the tests, the squeeze route is the
 //! straight line through the gap's centre, and the detour goes round a wall
@@ -1271,12 +1274,12 @@ mod tests {
     fn cup_open_towards_the_start_is_gone_round() {
         let obstacles = vec![cup()];
         let (start, goal) = (v(-3.0, 0.0), v(5.0, 0.0));
-        let p = params(1.0);
+        let p = params(0.1);
         let r = plan(&obstacles, start, goal, &p).unwrap();
         check(&obstacles, start, goal, &r, &p);
         assert!(r.waypoints.iter().any(|w| w.y.abs() > 2.0), "{r:?}");
         // Hugging the corners closer than the formation needs saves more
-        // than the 1 m penalty; a 5 m penalty keeps the formation whole.
+        // than a 0.1 m penalty; a 5 m penalty keeps the formation whole.
         assert!(r.squeezes && r.clearance < 0.86, "{r:?}");
         let whole = plan(&obstacles, start, goal, &params(5.0)).unwrap();
         check(&obstacles, start, goal, &whole, &params(5.0));
