@@ -1187,7 +1187,10 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
             &robots,
             &incarnation,
             &order,
-            planner.trail(),
+            Guidance {
+                trail: planner.trail(),
+                follow: planner.following(),
+            },
             a.deadline_ms,
         ) {
             shutdown(ports, spawned.take(), &run);
@@ -1436,7 +1439,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
         &robots,
         &incarnation,
         &[],
-        &[],
+        Guidance::default(),
         a.deadline_ms,
     );
     let _ = ports.wake_robots();
@@ -1507,7 +1510,7 @@ fn publish(
     robots: &[Option<AgentState>],
     incarnation: &[u64],
     order: &[(i32, i32, usize)],
-    trail: &[nalgebra::Vector2<f64>],
+    guide: Guidance,
     deadline_ms: u64,
 ) -> Result<(), Failure> {
     let mut sample = ports
@@ -1526,8 +1529,8 @@ fn publish(
         va_vel: [va.vel.x, va.vel.y],
         deadline_ms: deadline_ms.min(u32::MAX as u64) as u32,
         ordered: order.len() as u32,
-        trail: trail_array(trail),
-        trail_len: trail.len().min(TRAIL_LEN) as u32,
+        trail: trail_array(guide.trail),
+        trail_len: guide.trail.len().min(TRAIL_LEN) as u32,
         _reserved: 0,
     };
     let sample = sample.write_from_fn(|i| {
@@ -1543,7 +1546,7 @@ fn publish(
                 vel: [s.vel.x, s.vel.y],
                 order,
                 order_cell,
-                _reserved: 0,
+                follow: u32::from(guide.follow.get(i).copied().unwrap_or(false)),
             },
             None => RobotSlot {
                 id: i as u32,
@@ -1556,6 +1559,14 @@ fn publish(
     });
     sample.send().map_err(ipc_err("send snapshot"))?;
     Ok(())
+}
+
+/// What a snapshot tells robots that fall behind: the agent's trail, and
+/// which robots are to follow it although they see the agent.
+#[derive(Debug, Clone, Copy, Default)]
+struct Guidance<'a> {
+    trail: &'a [nalgebra::Vector2<f64>],
+    follow: &'a [bool],
 }
 
 /// The trail's points in the header's fixed array (unused entries zero).
@@ -1583,7 +1594,7 @@ fn stop_unjoined(ports: &Ports, hash: &[u8; 32], capacity: usize) {
         &vec![None; capacity],
         &vec![0; capacity],
         &[],
-        &[],
+        Guidance::default(),
         0,
     );
     let _ = ports.wake_robots();

@@ -2,14 +2,15 @@
 //! agent's) and one robot's step alone, for N = 5, 64, 1024, 4096 robots,
 //! all-pairs (`all_pairs`) and with the 3 m robot-robot cut-off of the
 //! stress scenarios (`cutoff`: a grid in the reference, a pre-filtered scan
-//! in the robot's step).
+//! in the robot's step), and the cut-off case again with the safety filter
+//! off (`cutoff_safety_off`), so one run prints the filter's cost.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use formation::sim::Simulation;
 use formation::Scenario;
 use std::hint::black_box;
 
-fn scenario(n: usize, cutoff: bool) -> Scenario {
+fn scenario(n: usize, cutoff: bool, safety: bool) -> Scenario {
     // A ring large enough for n robots; random starts in a box around it.
     let radius = (n as f64 * 0.25 / std::f64::consts::TAU).max(0.8);
     let half = radius + 1.0;
@@ -34,6 +35,8 @@ s = 2.5
 [repulsion.obstacle]
 k = 1.0
 s = 8.0
+[dynamics]
+safety = "{safety}"
 [virtual_agent]
 start = [0.0, 0.0]
 goal = [5.0, 0.0]
@@ -47,6 +50,7 @@ when_settled = false
 "#,
         h2 = half + 1.0,
         cut = if cutoff { "cutoff = 3.0" } else { "" },
+        safety = if safety { "on" } else { "off" },
     );
     let s = Scenario::from_toml(&text).expect("bench scenario parses");
     s.validate().expect("bench scenario valid");
@@ -56,14 +60,18 @@ when_settled = false
 const SIZES: [usize; 4] = [5, 64, 1024, 4096];
 
 fn bench(c: &mut Criterion) {
-    for (variant, cutoff) in [("all_pairs", false), ("cutoff", true)] {
+    for (variant, cutoff, safety) in [
+        ("all_pairs", false, true),
+        ("cutoff", true, true),
+        ("cutoff_safety_off", true, false),
+    ] {
         let mut g = c.benchmark_group(format!("reference_tick/{variant}"));
         for n in SIZES {
             if n == 4096 && !cutoff {
                 // 4096^2 pair terms: seconds per sample; fewer samples.
                 g.sample_size(10);
             }
-            let mut sim = Simulation::new(&scenario(n, cutoff)).expect("valid");
+            let mut sim = Simulation::new(&scenario(n, cutoff, safety)).expect("valid");
             g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
                 b.iter(|| sim.step())
             });
@@ -71,7 +79,7 @@ fn bench(c: &mut Criterion) {
         g.finish();
         let mut g = c.benchmark_group(format!("robot_step/{variant}"));
         for n in SIZES {
-            let sim = Simulation::new(&scenario(n, cutoff)).expect("valid");
+            let sim = Simulation::new(&scenario(n, cutoff, safety)).expect("valid");
             g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
                 b.iter(|| {
                     black_box(formation::step_robot(

@@ -136,6 +136,7 @@ pub struct AgentPlanner {
     agent: Best,
     formation: Best,
     robots: Vec<Option<Best>>,
+    follow: Vec<bool>,
     metrics: RouteMetrics,
 }
 
@@ -159,6 +160,7 @@ impl AgentPlanner {
                 tick: 0,
             },
             robots: vec![None; slots],
+            follow: vec![false; slots],
             metrics: RouteMetrics::default(),
         };
         if let Some(r) = &route {
@@ -194,6 +196,14 @@ impl AgentPlanner {
     /// The passed route points, oldest first (at most [`TRAIL_LEN`]).
     pub fn trail(&self) -> &[Vector2<f64>] {
         &self.trail
+    }
+
+    /// Per slot: the robot is told to follow the trail although it may see
+    /// the agent, because it has lagged beyond `stall_lag` without closing
+    /// in for a third of `stall_time` (set by [`AgentPlanner::observe`];
+    /// the snapshot carries it).
+    pub fn following(&self) -> &[bool] {
+        &self.follow
     }
 
     /// What `metrics.json` reports of the route (`None` without one).
@@ -341,11 +351,13 @@ impl AgentPlanner {
         for (id, best) in self.robots.iter_mut().enumerate() {
             let Some(me) = snap.robot(id) else {
                 *best = None;
+                self.follow[id] = false;
                 continue;
             };
             let lag = ((me.pos - va).norm() - ring).max(0.0);
             let b = best.get_or_insert(Best { value: lag, tick });
             let idle = b.update(lag, tick, s.stall_progress, lag <= s.stall_lag);
+            self.follow[id] = lag > s.stall_lag && idle >= s.stall_ticks / 3;
             if lag > s.stall_lag {
                 sum += lag - s.stall_lag;
                 out.push(StalledRobot {

@@ -51,6 +51,12 @@ pub trait Snapshot {
     fn trail_point(&self, _k: usize) -> Vector2<f64> {
         Vector2::zeros()
     }
+    /// Whether the robot in slot `id` is told to follow the trail even
+    /// while it sees the agent: it has made no progress towards its place
+    /// ([`crate::agent::AgentPlanner::following`]). No by default.
+    fn follows_trail(&self, _id: usize) -> bool {
+        false
+    }
 }
 
 /// A snapshot with the virtual agent's trail added (the reference
@@ -61,6 +67,8 @@ pub struct Trailed<'a, S: ?Sized> {
     pub snap: &'a S,
     /// The trail, oldest first.
     pub trail: &'a [Vector2<f64>],
+    /// Per slot: told to follow the trail (empty: nobody).
+    pub follow: &'a [bool],
 }
 
 impl<S: Snapshot + ?Sized> Snapshot for Trailed<'_, S> {
@@ -78,6 +86,9 @@ impl<S: Snapshot + ?Sized> Snapshot for Trailed<'_, S> {
     }
     fn trail_point(&self, k: usize) -> Vector2<f64> {
         self.trail.get(k).copied().unwrap_or_default()
+    }
+    fn follows_trail(&self, id: usize) -> bool {
+        self.follow.get(id).copied().unwrap_or(false)
     }
 }
 
@@ -296,7 +307,7 @@ impl Model {
         let me = snap.robot(i)?;
         let va = snap.virtual_agent();
         let q = me.pos;
-        let fpf = match self.trail_target(snap, q, va.pos) {
+        let fpf = match self.trail_target(snap, i, q, va.pos) {
             Some(t) => self.guide_force(q, t),
             None => self.fpf.force(q, va.pos),
         };
@@ -336,20 +347,23 @@ impl Model {
         })
     }
 
-    /// Where a robot at `q` heads instead of its ring: `None` while it sees
-    /// the virtual agent at `va` (the segment between them touches no
-    /// obstacle), else the newest trail point it sees (`None` if it sees
-    /// none, and then the FPF pulls as usual). Only the snapshot is read,
-    /// so a robot process decides exactly as the reference does.
+    /// Where robot `i` at `q` heads instead of its ring: `None` while it
+    /// sees the virtual agent at `va` (the segment between them touches no
+    /// obstacle) and is not told to follow the trail, else the newest trail
+    /// point it sees (`None` if it sees none, and then the FPF pulls as
+    /// usual). Only the snapshot is read, so a robot process decides
+    /// exactly as the reference does.
     pub fn trail_target<S: Snapshot + ?Sized>(
         &self,
         snap: &S,
+        i: usize,
         q: Vector2<f64>,
         va: Vector2<f64>,
     ) -> Option<Vector2<f64>> {
         self.guide_pull?;
         let n = snap.trail_len();
-        if n == 0 || crate::route::visible(&self.obstacles, q, va, 0.0) {
+        if n == 0 || (!snap.follows_trail(i) && crate::route::visible(&self.obstacles, q, va, 0.0))
+        {
             return None;
         }
         (0..n)
@@ -508,7 +522,7 @@ fn integrate_robot<S: Snapshot + ?Sized>(
         }
     }
     let mut flags = 0;
-    if model.trail_target(snap, me.pos, va.pos).is_some() {
+    if model.trail_target(snap, i, me.pos, va.pos).is_some() {
         flags |= step_flags::GUIDED;
     }
     if let Some(r) = model.safety_radius {

@@ -129,6 +129,7 @@ impl Simulation {
         let snap = Trailed {
             snap: &plain,
             trail: self.planner.trail(),
+            follow: self.planner.following(),
         };
         let cutoff = self.model.robot_repulsion.cutoff;
         if let Some(c) = cutoff {

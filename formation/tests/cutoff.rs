@@ -287,6 +287,7 @@ fn reference_with_grid_matches_a_full_scan_for_a_whole_run() {
         let trailed = formation::dynamics::Trailed {
             snap: &snap,
             trail: planner.trail(),
+            follow: planner.following(),
         };
         let next: Vec<_> = (0..robots.len())
             .map(|i| step_robot(&m, &trailed, i))

@@ -237,3 +237,62 @@ fn a_slit_only_the_agent_fits_through_stops_as_stalled() {
     assert_eq!(route.replans.len(), 2, "{route:?}");
     assert_eq!(counts[0] + counts[1], 0);
 }
+
+#[test]
+fn a_robot_that_lags_without_closing_in_is_told_to_follow_the_trail() {
+    use formation::agent::AgentPlanner;
+    use formation::dynamics::{SliceSnapshot, Trailed};
+    use formation::AgentState;
+    let s = map("offset_gap.toml");
+    let (model, init) = s.compile().expect("valid");
+    let mut planner = AgentPlanner::new(&model, init.route, 5);
+    let va = AgentState::at_rest([-4.0, 0.0]);
+    // Robots 1-4 on their ring; robot 0 stands 2 m beyond it, in sight of
+    // the agent.
+    let ring = model.equilibrium_radius(5);
+    let mut robots: Vec<_> = (0..5)
+        .map(|k| {
+            let a = std::f64::consts::TAU * k as f64 / 5.0;
+            Some(AgentState::at_rest([-4.0 + ring * a.cos(), ring * a.sin()]))
+        })
+        .collect();
+    robots[0] = Some(AgentState::at_rest([-4.0, -2.8]));
+    let third = model.route.stall_ticks / 3;
+    for tick in 0..=third {
+        let snap = SliceSnapshot {
+            va,
+            robots: &robots,
+        };
+        assert!(planner.observe(&model, tick, 0.05, &snap).is_none());
+        assert_eq!(planner.following()[0], tick >= third, "tick {tick}");
+        assert!(!planner.following()[1..].iter().any(|&f| f), "in place");
+    }
+    // Told to follow, it heads for the trail although it sees the agent;
+    // not told, the FPF pulls it.
+    let snap = SliceSnapshot {
+        va,
+        robots: &robots,
+    };
+    let trail = [nalgebra::Vector2::new(-4.0, -1.0)];
+    let told = [true, false, false, false, false];
+    let view = |follow: &'static [bool]| Trailed {
+        snap: &snap,
+        trail: &trail,
+        follow,
+    };
+    let q = nalgebra::Vector2::new(-4.0, -2.8);
+    assert_eq!(model.trail_target(&view(&[]), 0, q, va.pos), None);
+    let follow: &'static [bool] = Box::leak(Box::new(told));
+    assert_eq!(
+        model.trail_target(&view(follow), 0, q, va.pos),
+        Some(trail[0])
+    );
+    // Closing in clears it.
+    robots[0] = Some(AgentState::at_rest([-4.0, -0.9]));
+    let snap = SliceSnapshot {
+        va,
+        robots: &robots,
+    };
+    planner.observe(&model, third + 1, 0.05, &snap);
+    assert!(!planner.following()[0]);
+}

@@ -213,7 +213,7 @@ impl SnapshotHeader {
 ///
 /// Layout (64 bytes, one cache line, align 8, no implicit padding): offsets 0 `id`,
 /// 4 `status`, 8 `incarnation`, 16 `pos`, 32 `vel`, 48 `order`, 52 `order_cell`,
-/// 60 `_reserved`.
+/// 60 `follow`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("fpf::v2::RobotSlot")]
 #[repr(C)]
@@ -235,8 +235,10 @@ pub struct RobotSlot {
     pub order: u32,
     /// The grid cell `[x, y]` of the member at rank `k` (see `order`).
     pub order_cell: [i32; 2],
-    /// Zero.
-    pub _reserved: u32,
+    /// 1: this slot's robot follows the virtual agent's trail even while
+    /// it sees the agent (it has made no progress towards its place); 0:
+    /// only when the agent is out of its sight.
+    pub follow: u32,
 }
 
 assert_no_padding!(RobotSlot {
@@ -247,7 +249,7 @@ assert_no_padding!(RobotSlot {
     vel: [f64; 2],
     order: u32,
     order_cell: [i32; 2],
-    _reserved: u32,
+    follow: u32,
 });
 
 impl RobotSlot {

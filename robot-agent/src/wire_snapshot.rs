@@ -33,6 +33,10 @@ impl Snapshot for WireSnapshot<'_> {
         (self.header.trail_len as usize).min(ipc_types::wire::TRAIL_LEN)
     }
 
+    fn follows_trail(&self, id: usize) -> bool {
+        self.slots.get(id).is_some_and(|s| s.follow != 0)
+    }
+
     fn trail_point(&self, k: usize) -> Vector2<f64> {
         let p = self.header.trail.get(k).copied().unwrap_or_default();
         Vector2::new(p[0], p[1])
