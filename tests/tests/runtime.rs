@@ -294,7 +294,7 @@ fn robots_started_before_the_coordinator_after_a_sigkilled_one_still_run() {
 
 #[test]
 fn a_routed_map_with_trail_guidance_matches_simulate_bit_for_bit() {
-    // The offset gap: the agent follows a route with a gate and a replan,
+    // The offset gap: the agent follows a route through an off-line gate,
     // robots behind the wall follow its trail, all carried in the snapshot.
     let sc = scenario("maps/offset_gap.toml");
     let reference = reference_digest(&sc);
