@@ -286,6 +286,15 @@ pub fn run(cli: Cli) -> Result<i32, Failure> {
         Command::Simulate(a) => simulate(a),
         Command::Validate { scenario } => {
             let s = load_scenario(&scenario)?;
+            if let Ok((model, init)) = s.compile() {
+                let warning = init
+                    .route
+                    .as_ref()
+                    .and_then(|r| formation::agent::route_warning(&model.route, r));
+                if let Some(w) = warning {
+                    eprintln!("warning: virtual_agent.goal: {w}");
+                }
+            }
             println!(
                 "{}: valid ({} robots, {} obstacles, hash {})",
                 scenario.display(),
@@ -413,6 +422,9 @@ fn print_route_summary(m: &formation::metrics::Metrics) {
             if r.squeezes { ", squeezes" } else { "" },
             r.replans.len()
         );
+        if let Some(w) = &r.warning {
+            println!("  warning: {w}");
+        }
     }
     let s = &m.safety;
     println!(

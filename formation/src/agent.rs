@@ -101,6 +101,8 @@ pub struct RouteMetrics {
     pub agent_safety_ticks: u64,
     /// Every replan.
     pub replans: Vec<Replan>,
+    /// Why the route may not work out (see [`route_warning`]).
+    pub warning: Option<String>,
 }
 
 /// Progress record of one robot (or of the agent): the best distance seen
@@ -169,6 +171,7 @@ impl AgentPlanner {
             p.metrics.length = r.length;
             p.metrics.clearance = r.clearance;
             p.metrics.squeezes = r.squeezes;
+            p.metrics.warning = route_warning(&model.route, r);
         }
         p.set_route(route);
         p
@@ -456,6 +459,18 @@ fn plan_between(
         p.formation_clearance = p.formation_clearance.max(p.robot_clearance);
     }
     crate::route::plan(obstacles, from, goal, &p)
+}
+
+/// A warning when the only route passes closer to a wall than the pull
+/// clearance: there the walls push harder than the FPF can pull, so the
+/// robots may not get through (the run then stops as stalled).
+pub fn route_warning(settings: &RouteSettings, route: &Route) -> Option<String> {
+    (route.clearance < settings.pull_clearance).then(|| {
+        format!(
+            "the only route keeps just {:.3} m from the walls, less than the {:.3} m within which their repulsion pushes harder than the FPF pulls: the robots may not get through (widen the passage, or weaken repulsion.obstacle)",
+            route.clearance, settings.pull_clearance
+        )
+    })
 }
 
 /// The length of the route from waypoint `k` to the goal.
