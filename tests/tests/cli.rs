@@ -211,6 +211,15 @@ fn a_stalled_run_exits_9_and_names_why() {
          [[obstacles]]\ntype = \"polygon\"\nvertices = [[1.0, 0.07], [1.3, 0.07], [1.3, 2.7], [1.0, 2.7]]\n",
         "slit",
     );
+    // validate accepts it but warns that the robots may not get through.
+    let v = coordinator(&["validate", sc.to_str().unwrap()]);
+    v.expect_code(0);
+    assert!(
+        v.stderr.contains("warning: virtual_agent.goal")
+            && v.stderr.contains("may not get through"),
+        "{}",
+        v.stderr
+    );
     let out = temp_dir("slit-out");
     let r = coordinator(&[
         "simulate",
@@ -223,6 +232,10 @@ fn a_stalled_run_exits_9_and_names_why() {
     assert!(r.stdout.contains("stalled at tick"), "{}", r.stdout);
     let m = metrics(&out);
     assert_eq!(m["stop_reason"], "stalled");
+    assert!(m["route"]["warning"]
+        .as_str()
+        .unwrap()
+        .contains("may not get through"));
     assert!(m["stall"]["reason"]
         .as_str()
         .unwrap()
