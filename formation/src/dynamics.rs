@@ -304,10 +304,25 @@ impl Model {
         i: usize,
         peers: impl IntoIterator<Item = usize>,
     ) -> Option<RobotForces> {
+        self.forces_with(snap, i, peers, &mut Contacts::none())
+            .map(|(f, _)| f)
+    }
+
+    /// [`Model::robot_forces_among`], also saying whether the robot follows
+    /// the trail, and noting into `contacts` the peers close enough for the
+    /// safety filter (so it needs no second pass over the peers).
+    fn forces_with<S: Snapshot + ?Sized>(
+        &self,
+        snap: &S,
+        i: usize,
+        peers: impl IntoIterator<Item = usize>,
+        contacts: &mut Contacts,
+    ) -> Option<(RobotForces, bool)> {
         let me = snap.robot(i)?;
         let va = snap.virtual_agent();
         let q = me.pos;
-        let fpf = match self.trail_target(snap, i, q, va.pos) {
+        let target = self.trail_target(snap, i, q, va.pos);
+        let fpf = match target {
             Some(t) => self.guide_force(q, t),
             None => self.fpf.force(q, va.pos),
         };
@@ -318,6 +333,7 @@ impl Model {
             }
             if let Some(other) = snap.robot(j) {
                 robots += self.robot_repulsion.force_from_point(q, other.pos);
+                contacts.offer(q - other.pos);
             }
         }
         let mut obstacles = Vector2::zeros();
@@ -340,11 +356,12 @@ impl Model {
                 obstacles += o.force(&self.obstacle_repulsion, q);
             }
         }
-        Some(RobotForces {
+        let forces = RobotForces {
             fpf,
             robots,
             obstacles,
-        })
+        };
+        Some((forces, target.is_some()))
     }
 
     /// Where robot `i` at `q` heads instead of its ring: `None` while it
@@ -472,8 +489,24 @@ impl Model {
 /// The state at tick `k + 1` of the robot in slot `i`, from the snapshot of
 /// tick `k` alone. `None` if `i` is not a member of the snapshot.
 pub fn step_robot<S: Snapshot + ?Sized>(model: &Model, snap: &S, i: usize) -> Option<AgentState> {
-    let forces = model.robot_forces(snap, i)?;
-    integrate_robot(model, snap, i, forces, 0..snap.slots()).map(|s| s.state)
+    let q = snap.robot(i)?.pos;
+    let step = match model.robot_repulsion.cutoff {
+        None => step_robot_detailed(model, snap, i, 0..snap.slots()),
+        // Peers beyond the cut-off box skipped before any distance, as
+        // `Model::robot_forces` does: the same bits.
+        Some(c) => step_robot_detailed(
+            model,
+            snap,
+            i,
+            (0..snap.slots()).filter(move |&j| {
+                snap.robot(j).is_some_and(|o| {
+                    let d = o.pos - q;
+                    d.x.abs() <= c && d.y.abs() <= c
+                })
+            }),
+        ),
+    };
+    step.map(|s| s.state)
 }
 
 /// [`step_robot`] with the robot-robot repulsion summed over `peers` only
@@ -496,18 +529,9 @@ pub fn step_robot_detailed<S: Snapshot + ?Sized>(
     i: usize,
     peers: impl IntoIterator<Item = usize> + Clone,
 ) -> Option<Step> {
-    let forces = model.robot_forces_among(snap, i, peers.clone())?;
-    integrate_robot(model, snap, i, forces, peers)
-}
-
-fn integrate_robot<S: Snapshot + ?Sized>(
-    model: &Model,
-    snap: &S,
-    i: usize,
-    forces: RobotForces,
-    peers: impl IntoIterator<Item = usize>,
-) -> Option<Step> {
     let me = snap.robot(i)?;
+    let mut contacts = Contacts::for_robot(model, me.vel.norm());
+    let (forces, guided) = model.forces_with(snap, i, peers.clone(), &mut contacts)?;
     let va = snap.virtual_agent();
     let damp = match model.damping_mode {
         DampingMode::Relative => (me.vel - va.vel) * model.damping,
@@ -521,15 +545,16 @@ fn integrate_robot<S: Snapshot + ?Sized>(
             vel *= vmax / speed;
         }
     }
-    let mut flags = 0;
-    if model.trail_target(snap, i, me.pos, va.pos).is_some() {
-        flags |= step_flags::GUIDED;
-    }
+    let mut flags = if guided { step_flags::GUIDED } else { 0 };
     if let Some(r) = model.safety_radius {
         let mut cons = crate::safety::Constraints::new();
         let reach = vel.norm();
         model.obstacle_constraints(me.pos, r, reach, &mut cons);
-        peer_constraints(model, snap, i, me.pos, r, reach, peers, &mut cons);
+        if contacts.complete(model, r, reach) {
+            contacts.constrain(model, r, reach, &mut cons);
+        } else {
+            peer_constraints(model, snap, i, me.pos, r, reach, peers, &mut cons);
+        }
         if !cons.is_empty() {
             let f = crate::safety::filter(vel, &cons, model.robot_max_speed);
             if f.acted {
@@ -548,6 +573,83 @@ fn integrate_robot<S: Snapshot + ?Sized>(
         },
         flags,
     })
+}
+
+/// The peers a robot's force pass found within one step's reach at the
+/// speed bound, with their offsets `q - p`, in peer order: the safety
+/// filter's peer constraints without a second pass over the peers.
+struct Contacts {
+    /// Half-width of the box kept (infinite: keep none, use a second pass).
+    near: f64,
+    len: usize,
+    overflow: bool,
+    found: [Vector2<f64>; CONTACTS],
+}
+
+/// At most this many close peers are kept; more (a crowd) fall back to a
+/// second pass.
+const CONTACTS: usize = 16;
+
+impl Contacts {
+    /// Keeps nothing (forces only).
+    fn none() -> Contacts {
+        Contacts {
+            near: f64::NEG_INFINITY,
+            len: 0,
+            overflow: true,
+            found: [Vector2::zeros(); CONTACTS],
+        }
+    }
+
+    /// For one step of a robot moving at `speed` now: the box one step
+    /// at the speed bound can reach (a hair wider: the speed cap can leave
+    /// |v| an ulp above it), or without a bound one at four times this
+    /// speed or 1 m/s; a step found faster than that makes a second pass
+    /// ([`Contacts::complete`]). None without the filter.
+    fn for_robot(model: &Model, speed: f64) -> Contacts {
+        let Some(r) = model.safety_radius else {
+            return Contacts::none();
+        };
+        let v = model.robot_max_speed.unwrap_or((4.0 * speed).max(1.0));
+        Contacts {
+            near: (2.0 * r + 2.0 * model.dt * v) * (1.0 + 1e-9),
+            overflow: false,
+            ..Contacts::none()
+        }
+    }
+
+    #[inline]
+    fn offer(&mut self, d: Vector2<f64>) {
+        if d.x.abs() >= self.near || d.y.abs() >= self.near {
+            return;
+        }
+        if self.len == CONTACTS {
+            self.overflow = true;
+            return;
+        }
+        self.found[self.len] = d;
+        self.len += 1;
+    }
+
+    /// Whether the noted peers hold every one a step at speed `reach` can
+    /// meet (see [`peer_constraints`]).
+    fn complete(&self, model: &Model, r: f64, reach: f64) -> bool {
+        !self.overflow && 2.0 * r + 2.0 * model.dt * reach <= self.near
+    }
+
+    /// The same constraints, in the same order, as [`peer_constraints`].
+    fn constrain(&self, model: &Model, r: f64, reach: f64, cons: &mut crate::safety::Constraints) {
+        let near = 2.0 * r + 2.0 * model.dt * reach;
+        for d in &self.found[..self.len] {
+            if d.x.abs() >= near || d.y.abs() >= near {
+                continue;
+            }
+            let dist = d.norm();
+            if dist > 0.0 {
+                cons.push(d / dist, dist - 2.0 * r, 0.5, model.dt, reach);
+            }
+        }
+    }
 }
 
 /// The peers' half-share constraints on robot `i` at `q` (clearance `2 r`
@@ -1145,6 +1247,68 @@ mod tests {
                         prop_assert!(list.contains(&(k as u32)), "box {} = {:?} holds {:?}, list {:?}", k, b, q, list);
                     }
                 }
+            }
+        }
+    }
+
+    fn crowd_model() -> Model {
+        let text = r#"
+name = "crowd"
+dt = 0.01
+max_ticks = 10
+[robots]
+count = 2
+radius = 0.05
+start = [[0.0, 0.0], [1.0, 0.0]]
+[fpf]
+kv = 2.0
+s1 = 1.0
+s2 = 2.4
+[repulsion.robot]
+k = 0.3
+s = 2.5
+[repulsion.obstacle]
+k = 1.0
+s = 8.0
+[dynamics]
+max_speed = 0.5
+[virtual_agent]
+start = [0.0, 0.0]
+goal = [1.0, 0.0]
+max_speed = 0.2
+obstacle_repulsion = { k = 0.5, s = 4.0 }
+"#;
+        let s = crate::Scenario::from_toml(text).expect("parses");
+        s.compile_model().expect("valid")
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(200))]
+
+        /// The peers noted during the force pass give the same constraints,
+        /// in the same order, as a second pass over the peers: the filter's
+        /// answer cannot depend on which path built them.
+        #[test]
+        fn contacts_give_the_second_pass_constraints(
+            pts in prop::collection::vec((-0.3f64..0.3, -0.3f64..0.3), 2..24),
+            speed in 0.0f64..0.5,
+        ) {
+            let m = crowd_model();
+            let robots: Vec<Option<AgentState>> =
+                pts.iter().map(|&(x, y)| Some(AgentState::at_rest([x, y]))).collect();
+            let snap = SliceSnapshot { va: AgentState::at_rest([0.0, 0.0]), robots: &robots };
+            let r = m.safety_radius.expect("on");
+            for i in 0..robots.len() {
+                let mut c = Contacts::for_robot(&m, 0.0);
+                m.forces_with(&snap, i, 0..robots.len(), &mut c).expect("member");
+                if !c.complete(&m, r, speed) {
+                    continue;
+                }
+                let q = robots[i].expect("member").pos;
+                let (mut a, mut b) = (crate::safety::Constraints::new(), crate::safety::Constraints::new());
+                c.constrain(&m, r, speed, &mut a);
+                peer_constraints(&m, &snap, i, q, r, speed, 0..robots.len(), &mut b);
+                prop_assert_eq!(a.as_slice(), b.as_slice());
             }
         }
     }
