@@ -10,7 +10,8 @@ use std::path::PathBuf;
 /// Quasi-centralized formation path planning: reference simulator, design
 /// map, and the multi-process runtime's coordinator.
 #[derive(Debug, Parser)]
-#[command(name = "coordinator", version, about, long_about = None)]
+#[command(name = "coordinator", version, about, long_about = None,
+    after_help = ipc_types::exit::help(ipc_types::exit::Binary::Coordinator))]
 pub struct Cli {
     /// What to do.
     #[command(subcommand)]

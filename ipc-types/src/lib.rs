@@ -7,11 +7,13 @@
 //! * [`run`]: [`RunId`] and the per-run iceoryx2 [`Config`](iceoryx2::config::Config)
 //!   ([`run_config`]) that isolates concurrent runs on one host, plus leftover cleanup.
 //!
+//! * [`exit`]: the process exit codes of both binaries, in one table.
 //! * [`wake`]: the futex tick broadcast, the one piece below iceoryx2's API
 //!   (iceoryx2 events remain the fallback).
 //!
 //! See `notes/iceoryx2-api.md` for the verified iceoryx2 0.10 API usage.
 
+pub mod exit;
 pub mod names;
 pub mod run;
 pub mod wake;

@@ -4,15 +4,8 @@
 //! [`formation::step_robot`], and reports it.
 //!
 //! # Exit codes
-//! | code | meaning |
-//! |---|---|
-//! | 0 | the coordinator ended the run |
-//! | 2 | invalid input: a bad argument, an id outside the scenario, an unreadable or invalid `--scenario` file |
-//! | 3 | refused: protocol version or scenario hash differs from the coordinator's |
-//! | 4 | no coordinator announced the run within `--join-timeout-s` |
-//! | 5 | shared-memory (iceoryx2) failure, or another live process already has this robot id |
-//! | 6 | the coordinator was lost mid-run (the robot brought itself to a stop) |
-//! | 7 | this robot was removed from the membership (too late, or rejected) |
+//! [`exit`], the robot's column of the shared table in [`ipc_types::exit`]
+//! (`robot-agent --help` lists them).
 
 pub mod wire_snapshot;
 
@@ -20,8 +13,10 @@ use clap::Parser;
 use formation::dynamics::{near_in_order, step_robot_detailed, SearchHint, Step};
 use formation::{Model, Scenario};
 use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::writer::{EntryHandleMutError, WriterCreateError};
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use ipc_types::wake::{WakeMode, WakePage, Woken};
 use ipc_types::{
     announce_service, done_event, done_event_id, node_builder, report_service, run_config,
@@ -32,29 +27,13 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use wire_snapshot::WireSnapshot;
 
-/// Exit codes (see the crate docs).
-pub mod exit {
-    /// The coordinator ended the run.
-    pub const OK: i32 = 0;
-    /// Invalid input.
-    pub const INVALID_INPUT: i32 = 2;
-    /// Protocol or scenario mismatch.
-    pub const MISMATCH: i32 = 3;
-    /// No coordinator within the join timeout.
-    pub const NO_COORDINATOR: i32 = 4;
-    /// iceoryx2 failure, or the id is taken by a live robot.
-    pub const IPC: i32 = 5;
-    /// The coordinator was lost mid-run.
-    pub const COORDINATOR_LOST: i32 = 6;
-    /// Removed from the membership.
-    pub const REMOVED: i32 = 7;
-    /// Stopped by SIGINT or SIGTERM.
-    pub const TERMINATED: i32 = 8;
-}
+/// Exit codes: the robot's constants of the shared table [`ipc_types::exit`].
+pub use ipc_types::exit::robot as exit;
 
 /// One robot of a formation run.
 #[derive(Debug, Parser)]
-#[command(name = "robot-agent", version, about)]
+#[command(name = "robot-agent", version, about,
+    after_help = ipc_types::exit::help(ipc_types::exit::Binary::Robot))]
 pub struct Args {
     /// The run to join (printed by `coordinator run`).
     #[arg(long)]
@@ -277,7 +256,7 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
             .open()
         {
             Ok(s) => break s,
-            Err(e) if format!("{e:?}").contains("IncompatibleTypes") => {
+            Err(e @ PublishSubscribeOpenError::IncompatibleTypes) => {
                 return Err(AgentError::Mismatch(format!(
                     "the coordinator's wire types differ from this robot-agent's ({e:?}): use binaries of the same version (protocol {PROTOCOL_VERSION})"
                 )));
@@ -541,7 +520,7 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
                 let waited = l.timed_wait(|_| {}, cycle);
                 let interrupted = waited
                     .as_ref()
-                    .is_err_and(|e| format!("{e:?}").contains("Interrupt"));
+                    .is_err_and(|e| *e == ListenerWaitError::InterruptSignal);
                 if !interrupted {
                     waited.map_err(ipc("wait for tick"))?;
                 }
@@ -665,7 +644,7 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
                 Action::Send => {}
                 Action::Crash => {
                     // SAFETY: _exit ends the process at once, like a crash: no destructors run.
-                    unsafe { libc::_exit(101) }
+                    unsafe { libc::_exit(exit::SIMULATED_CRASH) }
                 }
                 Action::Hang(d) => std::thread::sleep(d),
             }
