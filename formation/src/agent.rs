@@ -16,34 +16,13 @@
 //! route length, so the agent does not slow down at a waypoint.
 
 use crate::dynamics::{step_virtual_agent_with, AgentState, Model, Snapshot};
+pub use crate::route::RouteSettings;
 use crate::route::{Route, RouteParams};
 use nalgebra::Vector2;
 use serde::Serialize;
 
 /// How many passed route points a snapshot carries (the wire's trail).
 pub const TRAIL_LEN: usize = 8;
-
-/// The route planner's and stall monitor's settings, compiled from the
-/// scenario's `[route]` table.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RouteSettings {
-    /// Plan and follow a route (else: the paper's goal attraction).
-    pub enabled: bool,
-    /// The planner's clearances and bounds.
-    pub params: RouteParams,
-    /// The centre distance from a wall inside which the obstacle repulsion
-    /// pushes harder than the FPF can pull (m): passages that leave less
-    /// are avoided when another way exists.
-    pub pull_clearance: f64,
-    /// Ticks without progress before a replan or a stop.
-    pub stall_ticks: u64,
-    /// Progress (m) that counts within `stall_ticks`.
-    pub stall_progress: f64,
-    /// A robot within this (m) outside its ring is in place.
-    pub stall_lag: f64,
-    /// Replans before a stalled run stops.
-    pub max_replans: u32,
-}
 
 /// One replan of the route.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -241,7 +241,7 @@ pub struct Model {
     /// cannot see the agent, or `None` without a route or obstacles.
     pub guide_pull: Option<f64>,
     /// The route planner's settings.
-    pub route: crate::agent::RouteSettings,
+    pub route: crate::route::RouteSettings,
     /// Memo of [`Model::equilibrium_radius`] by member count.
     pub(crate) eq_cache: std::sync::Mutex<std::collections::BTreeMap<usize, f64>>,
 }

@@ -272,8 +272,8 @@ impl Repulsion {
     }
 
     /// Checks gain, spread and cut-off; `path` names the table in errors.
-    pub fn validate(&self, path: &str, issues: &mut Vec<crate::scenario::Issue>) {
-        use crate::scenario::Issue;
+    pub fn validate(&self, path: &str, issues: &mut Vec<crate::issue::Issue>) {
+        use crate::issue::Issue;
         if !(self.k.is_finite() && self.k >= 0.0) {
             issues.push(Issue::new(
                 format!("{path}.k"),

@@ -26,6 +26,7 @@ pub mod design_map;
 pub mod dynamics;
 pub mod faults;
 pub mod field;
+pub mod issue;
 pub mod metrics;
 pub mod obstacle;
 pub mod route;

@@ -151,8 +151,8 @@ impl Obstacle {
     }
 
     /// Checks the obstacle's numbers; `path` names it in errors.
-    pub fn validate(&self, path: &str, issues: &mut Vec<crate::scenario::Issue>) {
-        use crate::scenario::{check_point, Issue};
+    pub fn validate(&self, path: &str, issues: &mut Vec<crate::issue::Issue>) {
+        use crate::issue::{check_point, Issue};
         match self {
             Obstacle::Point { at } => check_point(&format!("{path}.at"), *at, issues),
             Obstacle::Segment { a, b } => {

@@ -79,6 +79,28 @@ const BISECTION_STEPS: usize = 30;
 /// The bisection stops once its interval is below this, relative.
 const BISECTION_TOL: f64 = 1e-6;
 
+/// The route planner's and stall monitor's settings, compiled from the
+/// scenario's `[route]` table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RouteSettings {
+    /// Plan and follow a route (else: the paper's goal attraction).
+    pub enabled: bool,
+    /// The planner's clearances and bounds.
+    pub params: RouteParams,
+    /// The centre distance from a wall inside which the obstacle repulsion
+    /// pushes harder than the FPF can pull (m): passages that leave less
+    /// are avoided when another way exists.
+    pub pull_clearance: f64,
+    /// Ticks without progress before a replan or a stop.
+    pub stall_ticks: u64,
+    /// Progress (m) that counts within `stall_ticks`.
+    pub stall_progress: f64,
+    /// A robot within this (m) outside its ring is in place.
+    pub stall_lag: f64,
+    /// Replans before a stalled run stops.
+    pub max_replans: u32,
+}
+
 /// Planner settings (all lengths in metres, all > 0 except
 /// `squeeze_penalty >= 0`).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -5,15 +5,15 @@
 //! *every* problem with its field path (for example `robots.start[3]`), so a
 //! user fixes a file in one pass.
 
-use crate::agent::RouteSettings;
 use crate::dynamics::{AgentState, DampingMode, Model, Pacing, VirtualAgentModel};
 use crate::field::{FpfParams, Repulsion};
+use crate::issue::{check_non_negative, check_positive};
+pub use crate::issue::{check_point, Issue, Issues};
 use crate::obstacle::{min_clearance, Obstacle};
-use crate::route::{Route, RouteError, RouteParams};
+use crate::route::{Route, RouteError, RouteParams, RouteSettings};
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use std::fmt;
 use std::path::{Path, PathBuf};
 
 /// The largest robot count a scenario may ask for.
@@ -316,45 +316,6 @@ impl Default for Stop {
     }
 }
 
-/// One validation problem: the field and what is wrong with it.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct Issue {
-    /// Dotted field path, e.g. `robots.start[2]`.
-    pub path: String,
-    /// What is wrong and how to fix it.
-    pub message: String,
-}
-
-impl Issue {
-    /// A new issue.
-    pub fn new(path: impl Into<String>, message: impl Into<String>) -> Self {
-        Issue {
-            path: path.into(),
-            message: message.into(),
-        }
-    }
-}
-
-impl fmt::Display for Issue {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}: {}", self.path, self.message)
-    }
-}
-
-/// Every problem found in a scenario.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Issues(pub Vec<Issue>);
-
-impl fmt::Display for Issues {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{} problem(s):", self.0.len())?;
-        for i in &self.0 {
-            write!(f, "\n  - {i}")?;
-        }
-        Ok(())
-    }
-}
-
 /// Why a scenario could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
@@ -382,37 +343,6 @@ pub enum ScenarioError {
         /// Every problem.
         issues: Issues,
     },
-}
-
-/// Checks that a point is finite.
-pub fn check_point(path: &str, p: [f64; 2], issues: &mut Vec<Issue>) {
-    if !(p[0].is_finite() && p[1].is_finite()) {
-        issues.push(Issue::new(
-            path,
-            format!(
-                "coordinates must be finite numbers, got [{}, {}]",
-                p[0], p[1]
-            ),
-        ));
-    }
-}
-
-fn check_positive(path: &str, x: f64, issues: &mut Vec<Issue>) {
-    if !(x.is_finite() && x > 0.0) {
-        issues.push(Issue::new(
-            path,
-            format!("must be a finite number > 0, got {x}"),
-        ));
-    }
-}
-
-fn check_non_negative(path: &str, x: f64, issues: &mut Vec<Issue>) {
-    if !(x.is_finite() && x >= 0.0) {
-        issues.push(Issue::new(
-            path,
-            format!("must be a finite number >= 0, got {x}"),
-        ));
-    }
 }
 
 /// SplitMix64: a tiny, portable, seedable generator, so random starts are
