@@ -139,17 +139,7 @@ fn plot_failure(e: plots::PlotError) -> Failure {
     Failure::new(code, e)
 }
 
-/// Parses a positive number of seconds.
-pub fn positive_seconds(s: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .parse()
-        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
-    if v.is_finite() && v > 0.0 && v <= 86_400.0 {
-        Ok(v)
-    } else {
-        Err(format!("{v} must be in (0, 86400] seconds"))
-    }
-}
+pub use ipc_types::common::{hex, init_tracing, positive_seconds};
 
 /// Arguments of `simulate`.
 #[derive(Debug, clap::Args)]
@@ -322,11 +312,6 @@ pub fn run(cli: Cli) -> Result<i32, Failure> {
             Ok(exit::OK)
         }
     }
-}
-
-/// Lower-case hex of bytes.
-pub fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 fn simulate(a: SimulateArgs) -> Result<i32, Failure> {
@@ -511,17 +496,9 @@ fn design_map_cmd(a: DesignMapArgs) -> Result<i32, Failure> {
 
 /// Parses the process arguments, sets up logging, runs, and returns the exit code.
 pub fn main() -> i32 {
-    let cli = match Cli::try_parse() {
+    let cli: Cli = match ipc_types::common::parse_args() {
         Ok(c) => c,
-        Err(e) => {
-            let code = if e.use_stderr() {
-                exit::INVALID_INPUT
-            } else {
-                exit::OK
-            };
-            let _ = e.print();
-            return code;
-        }
+        Err(code) => return code,
     };
     let quiet = match &cli.command {
         Command::Simulate(a) => a.quiet || a.json,
@@ -551,17 +528,6 @@ pub fn error_chain(e: &anyhow::Error) -> String {
         }
     }
     out
-}
-
-/// Logs to stderr, filtered by `RUST_LOG` (default `default_level`).
-pub fn init_tracing(default_level: &str) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_level));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .try_init();
 }
 
 pub mod signals {

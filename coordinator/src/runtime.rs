@@ -645,17 +645,7 @@ fn validate_report(r: &Report, id: u32, hash: &[u8; 32]) -> bool {
     r.protocol_version == PROTOCOL_VERSION && r.robot == id && &r.scenario_hash == hash
 }
 
-/// Whether process `pid` exists and is not a zombie (Linux `/proc`).
-fn process_alive(pid: u32) -> bool {
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        // The state follows the command name in parentheses.
-        Ok(stat) => stat
-            .rsplit_once(')')
-            .and_then(|(_, rest)| rest.split_whitespace().next())
-            .is_some_and(|state| state != "Z" && state != "X"),
-        Err(_) => false,
-    }
-}
+use ipc_types::common::process_alive;
 
 /// Waits for a hello on robot `id`'s report service: its incarnation and
 /// pid, or why none came.

@@ -13,6 +13,7 @@
 //!
 //! See `notes/iceoryx2-api.md` for the verified iceoryx2 0.10 API usage.
 
+pub mod common;
 pub mod exit;
 pub mod names;
 pub mod run;

@@ -52,16 +52,7 @@ pub struct Args {
     pub coordinator_timeout_ms: u64,
 }
 
-fn positive_seconds(s: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .parse()
-        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
-    if v.is_finite() && v > 0.0 && v <= 3600.0 {
-        Ok(v)
-    } else {
-        Err(format!("{v} must be in (0, 3600] seconds"))
-    }
-}
+use ipc_types::common::{hex, positive_seconds, process_alive};
 
 /// Why a robot stopped with a non-zero exit code.
 #[derive(Debug, thiserror::Error)]
@@ -147,25 +138,11 @@ pub type Hook<'a> = dyn FnMut(u64, &mut Report) -> Action + 'a;
 
 /// [`main`] with a fault-injection hook.
 pub fn main_with(hook: &mut Hook<'_>) -> i32 {
-    let args = match Args::try_parse() {
+    let args: Args = match ipc_types::common::parse_args() {
         Ok(a) => a,
-        Err(e) => {
-            let code = if e.use_stderr() {
-                exit::INVALID_INPUT
-            } else {
-                exit::OK
-            };
-            let _ = e.print();
-            return code;
-        }
+        Err(code) => return code,
     };
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .try_init();
+    ipc_types::common::init_tracing("warn");
     let id = args.id;
     match run_with(&args, hook) {
         Ok(s) => {
@@ -703,17 +680,6 @@ impl Drop for IdLock {
     }
 }
 
-/// Whether process `pid` exists and is not a zombie (Linux `/proc`).
-pub fn process_alive(pid: u32) -> bool {
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Ok(stat) => stat
-            .rsplit_once(')')
-            .and_then(|(_, rest)| rest.split_whitespace().next())
-            .is_some_and(|state| state != "Z" && state != "X"),
-        Err(_) => false,
-    }
-}
-
 /// Whether a live node named `coordinator` exists in the run.
 pub fn coordinator_alive(run: &RunId) -> bool {
     let cfg = run_config(run);
@@ -732,10 +698,6 @@ pub fn coordinator_alive(run: &RunId) -> bool {
         CallbackProgression::Continue
     });
     alive
-}
-
-fn hex(b: &[u8]) -> String {
-    b.iter().map(|x| format!("{x:02x}")).collect()
 }
 
 /// Keeps [`Model`] referenced in docs.

@@ -1,0 +1,91 @@
+//! Helpers both binaries use, written once: argument parsing of times,
+//! the clap-error exit code, logging set-up, process liveness and hex.
+
+use std::io::IsTerminal;
+
+/// The longest time any `--...-s` argument may give (one day).
+pub const MAX_SECONDS: f64 = 86_400.0;
+
+/// Parses a positive, finite number of seconds, at most [`MAX_SECONDS`].
+pub fn positive_seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
+    if v.is_finite() && v > 0.0 && v <= MAX_SECONDS {
+        Ok(v)
+    } else {
+        Err(format!("{v} must be in (0, {MAX_SECONDS}] seconds"))
+    }
+}
+
+/// Parses the command line as `P`, or prints clap's message and returns
+/// the exit code: [`crate::exit::coordinator::OK`] for `--help` and
+/// `--version`, [`crate::exit::coordinator::INVALID_INPUT`] for a bad
+/// argument (both binaries use the same two codes).
+pub fn parse_args<P: clap::Parser>() -> Result<P, i32> {
+    P::try_parse().map_err(|e| {
+        let code = if e.use_stderr() {
+            crate::exit::coordinator::INVALID_INPUT
+        } else {
+            crate::exit::coordinator::OK
+        };
+        let _ = e.print();
+        code
+    })
+}
+
+/// Logs to stderr, filtered by `RUST_LOG` (default `default_level`), in
+/// colour only on a terminal (and never with `NO_COLOR` set).
+pub fn init_tracing(default_level: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_level));
+    let colour = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none();
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .with_ansi(colour)
+        .try_init();
+}
+
+/// Whether process `pid` exists and is not a zombie (Linux `/proc`).
+pub fn process_alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the command name in parentheses.
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().next())
+            .is_some_and(|state| state != "Z" && state != "X"),
+        Err(_) => false,
+    }
+}
+
+/// Lower-case hex of bytes.
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seconds_are_positive_finite_and_bounded() {
+        assert_eq!(positive_seconds("2.5"), Ok(2.5));
+        assert_eq!(positive_seconds("86400"), Ok(86_400.0));
+        for bad in ["0", "-1", "nan", "inf", "86400.5", "x"] {
+            assert!(positive_seconds(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn this_process_is_alive_and_a_bogus_pid_is_not() {
+        assert!(process_alive(std::process::id()));
+        assert!(!process_alive(u32::MAX));
+    }
+
+    #[test]
+    fn hex_is_lower_case_pairs() {
+        assert_eq!(hex(&[0, 15, 255]), "000fff");
+    }
+}
