@@ -1,0 +1,90 @@
+//! Every script the README names, run as a user would (smoke runs): the
+//! main job, the outside kill of a launched robot, and the Rerun check's
+//! message where Rerun is absent. (`scripts/figures.sh` rewrites the
+//! committed figures and `scripts/fault_table.py` runs every fault for
+//! minutes; both are run by hand, see docs/faults.md.)
+
+use e2e_tests::*;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+const T: Duration = Duration::from_secs(300);
+
+#[test]
+fn the_main_job_script_runs_the_narrow_passage_and_matches_the_reference() {
+    let out = temp_dir("np-script");
+    let r = run(
+        Command::new(root().join("scripts/narrow_passage.sh"))
+            .arg(&out)
+            .env("CARGO_TERM_COLOR", "never"),
+        T,
+    );
+    r.expect_code(0);
+    assert!(r.stdout.contains("bit-identical to the reference"), "{r}");
+    let m = metrics(&out);
+    assert_eq!(m["reached_goal"], true);
+    assert_eq!(
+        m["trace_digest"],
+        metrics(&out.join("reference"))["trace_digest"]
+    );
+    for f in ["trace.csv", "pids.json", "run.mcap", "plots/passage.svg"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+}
+
+#[test]
+fn fault_script_kills_a_launched_robot_from_outside() {
+    let sc = long_scenario("self_organize_5.toml", 150_000);
+    let out = temp_dir("fault-script");
+    let rid = run_id("fs");
+    let mut launch = Command::new(root().join("scripts/launch.sh"));
+    launch
+        .arg(&sc)
+        .arg(&out)
+        .env("RUN_ID", rid.as_str())
+        .env("BIN_DIR", bin_dir());
+    let cmd = format!("{launch:?}");
+    let child = start(&mut launch);
+    // The run is under way once launch.sh wrote pids.json.
+    let t0 = Instant::now();
+    while !out.join("pids.json").is_file() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no pids.json");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let fault = |args: &[&str]| run(Command::new(root().join("scripts/fault.sh")).args(args), T);
+    let o = out.to_str().unwrap();
+    fault(&[o, "2"]).expect_code(0);
+    fault(&[o, "9"]).expect_code(2);
+    fault(&["/nonexistent-dir", "2"]).expect_code(3);
+    let ran = finish(child, cmd, T);
+    ran.expect_code(0);
+    let m = metrics(&out);
+    let failures = m["runtime"]["failures"].as_array().expect("failures");
+    assert!(
+        failures.iter().any(|f| f["robot"] == 2),
+        "robot 2 not seen dead: {m:#}"
+    );
+    assert_clean(&rid);
+}
+
+#[test]
+fn rerun_check_says_what_is_missing_where_rerun_is_absent() {
+    let has_rerun = Command::new("sh")
+        .args(["-c", "command -v rerun"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if has_rerun {
+        eprintln!(
+            "rerun is installed: the check itself runs in rerun-enabled setups, skipped here"
+        );
+        return;
+    }
+    let out = temp_dir("rerun");
+    let r = run(
+        Command::new(root().join("scripts/rerun_check.sh")).arg(&out),
+        T,
+    );
+    r.expect_code(2);
+    assert!(r.stderr.contains("rerun not found"), "{r}");
+}
