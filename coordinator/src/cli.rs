@@ -351,6 +351,8 @@ fn simulate(a: SimulateArgs) -> Result<i32, Failure> {
         stop.exit_code()
     } else if m.stop_reason == StopReason::Stalled.as_str() {
         exit::STALLED
+    } else if m.stop_reason == StopReason::NoMembers.as_str() {
+        exit::NO_MEMBERS
     } else {
         exit::OK
     })

@@ -19,7 +19,7 @@
 use crate::cli::{hex, Failure};
 use crate::exit;
 use formation::dynamics::SliceSnapshot;
-use formation::sim::{settled, OutputDir, OutputOptions, StopReason};
+use formation::sim::{stop_reason, OutputDir, OutputOptions, StopReason};
 use formation::{AgentState, Scenario};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
@@ -1127,10 +1127,8 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
         };
         let stop_now = if stop.requested() {
             Some(StopReason::Interrupted)
-        } else if settled(&model, &scenario.stop, &snap) {
-            Some(StopReason::Settled)
-        } else if tick >= scenario.max_ticks {
-            Some(StopReason::MaxTicks)
+        } else if let Some(r) = stop_reason(&model, &scenario, &plan, tick, &snap) {
+            Some(r)
         } else if let Some(s) = planner.observe(&model, tick, scenario.stop.goal_tolerance, &snap) {
             stall = Some(s);
             Some(StopReason::Stalled)
@@ -1485,6 +1483,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
     Ok(match reason {
         StopReason::Interrupted => stop.exit_code(),
         StopReason::Stalled => exit::STALLED,
+        StopReason::NoMembers => exit::NO_MEMBERS,
         _ => exit::OK,
     })
 }

@@ -68,6 +68,22 @@ pub struct FaultPlan {
     pub restarts: Vec<Kill>,
 }
 
+impl FaultPlan {
+    /// Whether a kill or a restart is still to come at or after `tick`
+    /// (faults of `tick` itself are applied after its stop decision).
+    pub fn pending(&self, tick: u64) -> bool {
+        self.kills
+            .iter()
+            .chain(&self.restarts)
+            .any(|f| f.tick >= tick)
+    }
+
+    /// Whether a restart is still to come at or after `tick`.
+    pub fn restart_pending(&self, tick: u64) -> bool {
+        self.restarts.iter().any(|f| f.tick >= tick)
+    }
+}
+
 /// How many times one robot can be restarted in a run. The multi-process
 /// runtime's limit (a robot's report blackboard has one entry per process
 /// of that id, and a crashed process's entry stays taken:

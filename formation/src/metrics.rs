@@ -64,7 +64,8 @@ pub struct Metrics {
     pub ticks: u64,
     /// Time step (s).
     pub dt: f64,
-    /// Why the run ended: `settled`, `max_ticks` or `interrupted`.
+    /// Why the run ended: `settled`, `max_ticks`, `interrupted`, `stalled` or
+    /// `no_members`.
     pub stop_reason: String,
     /// The virtual agent ended within `stop.goal_tolerance` of the goal.
     pub reached_goal: bool,

@@ -25,6 +25,8 @@ pub enum StopReason {
     /// Neither the virtual agent nor some robot made progress, and replans
     /// did not help ([`crate::agent`]).
     Stalled,
+    /// Every robot was lost and none was to be restarted.
+    NoMembers,
 }
 
 impl StopReason {
@@ -35,7 +37,33 @@ impl StopReason {
             StopReason::MaxTicks => "max_ticks",
             StopReason::Interrupted => "interrupted",
             StopReason::Stalled => "stalled",
+            StopReason::NoMembers => "no_members",
         }
+    }
+}
+
+/// Why a run stops at the snapshot of `tick`, if it does, before the stall
+/// monitor is asked: no member left and no restart to come; settled, once
+/// no scheduled fault is still to come (so none is dropped); or the tick
+/// budget spent. The reference and the coordinator both decide by it.
+pub fn stop_reason<S: Snapshot + ?Sized>(
+    model: &Model,
+    scenario: &Scenario,
+    plan: &crate::faults::FaultPlan,
+    tick: u64,
+    snap: &S,
+) -> Option<StopReason> {
+    let members = (0..snap.slots())
+        .filter(|&j| snap.robot(j).is_some())
+        .count();
+    if members == 0 && !plan.restart_pending(tick) {
+        Some(StopReason::NoMembers)
+    } else if !plan.pending(tick) && settled(model, &scenario.stop, snap) {
+        Some(StopReason::Settled)
+    } else if tick >= scenario.max_ticks {
+        Some(StopReason::MaxTicks)
+    } else {
+        None
     }
 }
 
@@ -334,11 +362,8 @@ pub fn simulate_with_faults(
             }
         }
         let summary = rec.record(&sim.model, sim.tick, &sim.snapshot());
-        if settled(&sim.model, &scenario.stop, &sim.snapshot()) {
-            break StopReason::Settled;
-        }
-        if sim.tick >= scenario.max_ticks {
-            break StopReason::MaxTicks;
+        if let Some(r) = stop_reason(&sim.model, scenario, plan, sim.tick, &sim.snapshot()) {
+            break r;
         }
         if let Some(s) = sim.observe(scenario.stop.goal_tolerance) {
             stall = Some(s);

@@ -102,6 +102,11 @@ pub const TABLE: &[ExitCode] = &[
         robot: NONE,
     },
     ExitCode {
+        code: 10,
+        coordinator: "no robot was left in the run and none was to be restarted (`stop_reason = \"no_members\"`; outputs written)",
+        robot: NONE,
+    },
+    ExitCode {
         code: 101,
         coordinator: NONE,
         robot: "(fixture `crash_at_tick` only) simulated crash",
@@ -169,6 +174,9 @@ pub mod coordinator {
         /// The run stalled: neither the virtual agent nor the lagging robots
         /// made progress, and replanning did not help. The outputs were written.
         STALLED = 9;
+        /// Every robot was lost (dead or quarantined) and none was to be
+        /// restarted: the run stopped at once. The outputs were written.
+        NO_MEMBERS = 10;
         /// Interrupted by SIGINT (the outputs so far were written).
         INTERRUPTED_SIGINT = 130;
         /// Interrupted by SIGTERM (the outputs so far were written).

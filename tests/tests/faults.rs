@@ -478,3 +478,47 @@ fn a_run_id_in_use_by_a_live_coordinator_is_refused() {
     finish(first, "first coordinator".into(), Duration::from_secs(60)).expect_code(143);
     assert_clean(&rid);
 }
+
+#[test]
+fn a_run_whose_robots_are_all_lost_stops_at_once_with_exit_10() {
+    let sc = scenario("self_organize_5.toml");
+    let kills: Vec<String> = (0..5).map(|i| format!("{i}@{}", 100 + 10 * i)).collect();
+    let mut args = vec![];
+    for k in &kills {
+        args.push("--kill");
+        args.push(k.as_str());
+    }
+    for cmd in ["simulate", "run"] {
+        let out = temp_dir("nomem");
+        let rid = run_id("nomem");
+        let mut c = Command::new(bin("coordinator"));
+        c.arg(cmd)
+            .arg(&sc)
+            .arg("--out")
+            .arg(&out)
+            .arg("--no-trace")
+            .args(&args);
+        if cmd == "run" {
+            c.arg("--spawn").arg("--run-id").arg(rid.as_str());
+        }
+        run(&mut c, T).expect_code(10);
+        let m = metrics(&out);
+        assert_eq!(m["stop_reason"], "no_members", "{cmd}: {m:#}");
+        // The last robot dies when tick 140 begins; the run stops at 141.
+        assert_eq!(m["ticks"], 141, "{cmd}");
+        if cmd == "run" {
+            assert_clean(&rid);
+        }
+    }
+}
+
+#[test]
+fn a_scheduled_restart_is_not_dropped_when_the_run_settles_first() {
+    // Four robots settle long before tick 12000; the run waits for the
+    // restart, takes robot 1 back and settles as a pentagon.
+    let sc = scenario("self_organize_5.toml");
+    let m = reference(&sc, &["--kill", "1@800", "--restart", "1@12000"]);
+    assert_eq!(m["stop_reason"], "settled", "{m:#}");
+    assert!(m["ticks"].as_u64().unwrap() > 12000, "{m:#}");
+    assert_eq!(m["formation"]["final_members"], 5);
+}
