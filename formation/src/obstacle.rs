@@ -15,18 +15,22 @@ pub enum Obstacle {
     /// A point obstacle.
     Point {
         /// Position (m).
+        #[serde(deserialize_with = "crate::point::exact")]
         at: [f64; 2],
     },
     /// A line segment (a thin wall).
     Segment {
         /// One end (m).
+        #[serde(deserialize_with = "crate::point::exact")]
         a: [f64; 2],
         /// The other end (m).
+        #[serde(deserialize_with = "crate::point::exact")]
         b: [f64; 2],
     },
     /// A closed polygon (a solid block); vertices in order, either winding.
     Polygon {
         /// Vertices (m); the last connects back to the first.
+        #[serde(deserialize_with = "crate::point::exact_list")]
         vertices: Vec<[f64; 2]>,
     },
 }

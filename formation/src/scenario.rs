@@ -64,7 +64,11 @@ pub struct Robots {
     /// and an obstacle closer than `radius`.
     pub radius: f64,
     /// Explicit start positions, one per robot.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "crate::point::exact_list_opt"
+    )]
     pub start: Option<Vec<[f64; 2]>>,
     /// Seeded random start positions in a box.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -78,8 +82,10 @@ pub struct RandomStart {
     /// Seed of the generator (SplitMix64).
     pub seed: u64,
     /// Lower-left corner (m).
+    #[serde(deserialize_with = "crate::point::exact")]
     pub min: [f64; 2],
     /// Upper-right corner (m).
+    #[serde(deserialize_with = "crate::point::exact")]
     pub max: [f64; 2],
     /// Smallest centre distance between two robots (m); default `4 radius`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -245,8 +251,10 @@ impl Default for RouteSpec {
 #[serde(deny_unknown_fields)]
 pub struct VirtualAgent {
     /// Start position (m).
+    #[serde(deserialize_with = "crate::point::exact")]
     pub start: [f64; 2],
     /// Goal position (m).
+    #[serde(deserialize_with = "crate::point::exact")]
     pub goal: [f64; 2],
     /// Goal attraction gain `lambda`.
     #[serde(default = "one")]

@@ -178,3 +178,30 @@ fn a_robot_s_model_is_checked_for_everything_but_the_start_positions() {
     assert!(s.validate().is_err());
     assert!(s.compile_model().is_ok());
 }
+
+#[test]
+fn points_with_more_or_fewer_than_two_numbers_are_refused() {
+    let base = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/narrow_passage.toml"),
+    )
+    .unwrap();
+    for (from, to) in [
+        ("goal = [4.0, 0.0]", "goal = [4.0, 0.0, 99.0]"),
+        ("goal = [4.0, 0.0]", "goal = [4.0, 0.0, 99.0, \"junk\"]"),
+        ("goal = [4.0, 0.0]", "goal = [4.0]"),
+        ("[-4.6, 0.5], [-3.5, 0.9]", "[-4.6, 0.5, 1.0], [-3.5, 0.9]"),
+        (
+            "[[-0.15, 0.5], [0.15, 0.5],",
+            "[[-0.15, 0.5], [0.15, 0.5, 7.0],",
+        ),
+    ] {
+        assert!(base.contains(from), "{from}");
+        let text = base.replacen(from, to, 1);
+        let e = formation::Scenario::from_toml(&text).expect_err(to);
+        assert!(e.contains("exactly 2 numbers"), "{to}: {e}");
+    }
+    // The file as shipped still loads, and its canonical JSON round-trips.
+    let s = formation::Scenario::from_toml(&base).expect("shipped");
+    let back = formation::Scenario::from_canonical_json(&s.canonical_json()).expect("json");
+    assert_eq!(back, s);
+}
