@@ -162,6 +162,12 @@ impl Obstacle {
             Obstacle::Segment { a, b } => {
                 check_point(&format!("{path}.a"), *a, issues);
                 check_point(&format!("{path}.b"), *b, issues);
+                if a == b {
+                    issues.push(Issue::new(
+                        format!("{path}.b"),
+                        format!("a segment needs two distinct ends, both are {a:?}; use a point obstacle"),
+                    ));
+                }
             }
             Obstacle::Polygon { vertices } => {
                 if vertices.len() < 3 {
@@ -173,8 +179,12 @@ impl Obstacle {
                         ),
                     ));
                 }
+                let before = issues.len();
                 for (k, p) in vertices.iter().enumerate() {
                     check_point(&format!("{path}.vertices[{k}]"), *p, issues);
+                }
+                if issues.len() == before && vertices.len() >= 3 {
+                    polygon_shape_issues(path, vertices, issues);
                 }
             }
         }
@@ -197,6 +207,83 @@ impl Obstacle {
         }
         (lo, hi)
     }
+}
+
+/// A polygon's shape problems: repeated consecutive vertices, no area
+/// (all vertices on one line or at one point) and edges that cross
+/// (a bowtie), with floating-point orientation tests on the given numbers.
+fn polygon_shape_issues(path: &str, vertices: &[[f64; 2]], issues: &mut Vec<crate::issue::Issue>) {
+    use crate::issue::Issue;
+    let n = vertices.len();
+    for k in 0..n {
+        if vertices[k] == vertices[(k + 1) % n] {
+            issues.push(Issue::new(
+                format!("{path}.vertices[{}]", (k + 1) % n),
+                format!("repeats vertices[{k}] {:?}; remove it", vertices[k]),
+            ));
+            return;
+        }
+    }
+    let p = |k: usize| Vector2::new(vertices[k][0], vertices[k][1]);
+    let collinear = (2..n).all(|k| (p(1) - p(0)).perp(&(p(k) - p(0))) == 0.0);
+    if collinear {
+        issues.push(Issue::new(
+            format!("{path}.vertices"),
+            "the polygon has no area (its vertices lie on one line); use a segment obstacle",
+        ));
+        return;
+    }
+    if let Some((i, j)) = crossing_edges(vertices) {
+        issues.push(Issue::new(
+            format!("{path}.vertices"),
+            format!(
+                "edge {i}-{} crosses edge {j}-{}: the polygon intersects itself; order its vertices around its outline",
+                (i + 1) % n,
+                (j + 1) % n
+            ),
+        ));
+    }
+}
+
+/// The first pair of non-adjacent edges that touch or cross, if any.
+fn crossing_edges(v: &[[f64; 2]]) -> Option<(usize, usize)> {
+    let n = v.len();
+    let p = |k: usize| Vector2::new(v[k % n][0], v[k % n][1]);
+    for i in 0..n {
+        for j in i + 2..n {
+            if i == 0 && j == n - 1 {
+                continue; // adjacent through the closing edge
+            }
+            if segments_meet(p(i), p(i + 1), p(j), p(j + 1)) {
+                return Some((i, j));
+            }
+        }
+    }
+    None
+}
+
+/// Whether segments `a-b` and `c-d` cross or touch (orientation tests).
+fn segments_meet(a: Vector2<f64>, b: Vector2<f64>, c: Vector2<f64>, d: Vector2<f64>) -> bool {
+    let orient = |p: Vector2<f64>, q: Vector2<f64>, r: Vector2<f64>| {
+        let x = (q - p).perp(&(r - p));
+        (x > 0.0) as i8 - (x < 0.0) as i8
+    };
+    let on = |p: Vector2<f64>, q: Vector2<f64>, r: Vector2<f64>| {
+        r.x >= p.x.min(q.x) && r.x <= p.x.max(q.x) && r.y >= p.y.min(q.y) && r.y <= p.y.max(q.y)
+    };
+    let (o1, o2, o3, o4) = (
+        orient(a, b, c),
+        orient(a, b, d),
+        orient(c, d, a),
+        orient(c, d, b),
+    );
+    if o1 * o2 < 0 && o3 * o4 < 0 {
+        return true;
+    }
+    (o1 == 0 && on(a, b, c))
+        || (o2 == 0 && on(a, b, d))
+        || (o3 == 0 && on(c, d, a))
+        || (o4 == 0 && on(c, d, b))
 }
 
 /// The smallest signed clearance from `q` to any obstacle (`INFINITY` if none).

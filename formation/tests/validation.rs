@@ -205,3 +205,48 @@ fn points_with_more_or_fewer_than_two_numbers_are_refused() {
     let back = formation::Scenario::from_canonical_json(&s.canonical_json()).expect("json");
     assert_eq!(back, s);
 }
+
+#[test]
+fn degenerate_obstacles_are_refused_with_their_index() {
+    let base = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/narrow_passage.toml"),
+    )
+    .unwrap();
+    let wall = "vertices = [[-0.15, -3.0], [0.15, -3.0], [0.15, -0.5], [-0.15, -0.5]]";
+    assert!(base.contains(wall));
+    for (bad, needle) in [
+        (
+            "vertices = [[1.0, 5.0], [2.0, 6.0], [1.0, 6.0], [2.0, 5.0]]",
+            "crosses edge",
+        ),
+        ("vertices = [[1.0, 5.0], [2.0, 5.0], [3.0, 5.0]]", "no area"),
+        ("vertices = [[1.0, 5.0], [1.0, 5.0], [1.0, 5.0]]", "repeats"),
+        (
+            "vertices = [[1.0, 5.0], [2.0, 5.0], [2.0, 5.0], [2.0, 6.0]]",
+            "repeats",
+        ),
+    ] {
+        let s = formation::Scenario::from_toml(&base.replacen(wall, bad, 1)).expect("parses");
+        let e = s.validate().expect_err(bad).to_string();
+        assert!(
+            e.contains("obstacles[1].vertices") && e.contains(needle),
+            "{bad}: {e}"
+        );
+    }
+    let seg = base.replacen(
+        &format!("type = \"polygon\"\n{wall}"),
+        "type = \"segment\"\na = [1.0, 5.0]\nb = [1.0, 5.0]",
+        1,
+    );
+    let e = formation::Scenario::from_toml(&seg)
+        .expect("parses")
+        .validate()
+        .expect_err("segment");
+    assert!(e.to_string().contains("obstacles[1].b"), "{e}");
+    // A concave polygon (an L) is fine.
+    let l = "vertices = [[1.0, 5.0], [3.0, 5.0], [3.0, 6.0], [2.0, 6.0], [2.0, 7.0], [1.0, 7.0]]";
+    formation::Scenario::from_toml(&base.replacen(wall, l, 1))
+        .expect("parses")
+        .validate()
+        .expect("an L is a valid polygon");
+}
