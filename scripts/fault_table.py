@@ -4,12 +4,14 @@
 
     scripts/fault_table.py            (needs cargo build --release --bins)
 """
-import json, os, re, signal, subprocess, sys, tempfile, time
+import atexit, json, os, re, shutil, signal, subprocess, sys, tempfile, time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 B = os.path.join(ROOT, "target", "release")
 SC = os.path.join(ROOT, "scenarios")
 TMP = tempfile.mkdtemp(prefix="fpf-faults-")
+# The runs' outputs (about 130 MB) go when the script ends, however it ends.
+atexit.register(shutil.rmtree, TMP, True)
 n = 0
 
 

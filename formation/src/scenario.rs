@@ -496,6 +496,15 @@ impl Scenario {
         if self.name.trim().is_empty() {
             issues.push(Issue::new("name", "must not be empty"));
         }
+        if let Some(c) = self.name.chars().find(|c| c.is_control()) {
+            issues.push(Issue::new(
+                "name",
+                format!(
+                    "must not contain control characters, found {:?}; use printable text",
+                    c
+                ),
+            ));
+        }
         if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 0.1) {
             issues.push(Issue::new(
                 "dt",

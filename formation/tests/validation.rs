@@ -250,3 +250,27 @@ fn degenerate_obstacles_are_refused_with_their_index() {
         .validate()
         .expect("an L is a valid polygon");
 }
+
+#[test]
+fn a_name_with_control_characters_is_refused() {
+    let base = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/narrow_passage.toml"),
+    )
+    .unwrap();
+    let text = base.replacen(
+        "name = \"narrow_passage\"",
+        "name = \"np\\u001b[31mred\"",
+        1,
+    );
+    let e = formation::Scenario::from_toml(&text)
+        .expect("parses")
+        .validate()
+        .expect_err("refused");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("name: must not contain control characters"),
+        "{msg}"
+    );
+    // The message shows the character escaped, not raw.
+    assert!(!msg.contains('\u{1b}'), "{msg:?}");
+}
