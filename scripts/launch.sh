@@ -22,9 +22,11 @@ for b in coordinator robot-agent; do
   [ -x "$bin/$b" ] || { echo "error: $bin/$b not found: run 'cargo build --release' first (or set BIN_DIR)" >&2; exit 2; }
 done
 [ -f "$scenario" ] || { echo "error: scenario $scenario not found" >&2; exit 2; }
-# Validate first so a bad scenario fails before any process starts.
-"$bin/coordinator" validate "$scenario" >/dev/null || exit $?
-count=$(grep -E '^[[:space:]]*count[[:space:]]*=' "$scenario" | head -1 | sed -E 's/.*=[[:space:]]*([0-9]+).*/\1/')
+# Validate first so a bad scenario fails before any process starts; the
+# robot count comes from the coordinator's reading of the file (any TOML
+# form of `robots.count`).
+summary=$("$bin/coordinator" validate "$scenario" --format json) || exit $?
+count=$(printf '%s' "$summary" | python3 -c 'import json, sys; print(json.load(sys.stdin)["robots"])')
 mkdir -p "$out" || { echo "error: cannot create $out" >&2; exit 3; }
 ulimit -n "$(ulimit -Hn)" 2>/dev/null || true
 

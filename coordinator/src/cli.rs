@@ -27,6 +27,11 @@ pub enum Command {
     Validate {
         /// The scenario file (TOML).
         scenario: PathBuf,
+        /// `text` (default), or `json`: one object with the scenario's
+        /// name, robot count, obstacle count, hash and warnings, for
+        /// scripts.
+        #[arg(long, value_enum, default_value_t = Format::Text)]
+        format: Format,
     },
     /// The design map: the scaled radius Rs(Kv, varsigma) of the FPF's ring of minima.
     DesignMap(DesignMapArgs),
@@ -172,7 +177,46 @@ pub struct SimulateArgs {
     pub restart: Vec<formation::faults::Kill>,
 }
 
-/// Output format of `design-map`.
+/// `coordinator validate`: every problem (exit 2), else a summary with
+/// the route's warning, if any, as text or JSON.
+fn validate(path: &std::path::Path, format: Format) -> Result<i32, Failure> {
+    let s = load_scenario(path)?;
+    let warnings: Vec<String> = s
+        .compile()
+        .ok()
+        .and_then(|(model, init)| {
+            let r = init.route?;
+            formation::agent::route_warning(&model.route, &r)
+        })
+        .map(|w| format!("virtual_agent.goal: {w}"))
+        .into_iter()
+        .collect();
+    if format == Format::Json {
+        let v = serde_json::json!({
+            "scenario": path.display().to_string(),
+            "name": s.name,
+            "robots": s.robots.count,
+            "obstacles": s.obstacles.len(),
+            "hash": hex(&s.hash()),
+            "warnings": warnings,
+        });
+        println!("{v}");
+        return Ok(exit::OK);
+    }
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
+    println!(
+        "{}: valid ({} robots, {} obstacles, hash {})",
+        path.display(),
+        s.robots.count,
+        s.obstacles.len(),
+        hex(&s.hash())
+    );
+    Ok(exit::OK)
+}
+
+/// Output format of `design-map` and `validate`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Format {
     /// Human-readable.
@@ -275,26 +319,7 @@ pub fn load_scenario(path: &std::path::Path) -> Result<Scenario, Failure> {
 pub fn run(cli: Cli) -> Result<i32, Failure> {
     match cli.command {
         Command::Simulate(a) => simulate(a),
-        Command::Validate { scenario } => {
-            let s = load_scenario(&scenario)?;
-            if let Ok((model, init)) = s.compile() {
-                let warning = init
-                    .route
-                    .as_ref()
-                    .and_then(|r| formation::agent::route_warning(&model.route, r));
-                if let Some(w) = warning {
-                    eprintln!("warning: virtual_agent.goal: {w}");
-                }
-            }
-            println!(
-                "{}: valid ({} robots, {} obstacles, hash {})",
-                scenario.display(),
-                s.robots.count,
-                s.obstacles.len(),
-                hex(&s.hash())
-            );
-            Ok(exit::OK)
-        }
+        Command::Validate { scenario, format } => validate(&scenario, format),
         Command::DesignMap(a) => design_map_cmd(a),
         Command::Run(a) => crate::runtime::run(a),
         Command::Plot(a) => {

@@ -176,9 +176,12 @@ fn map_with(obstacles: &str, tag: &str) -> std::path::PathBuf {
 
 #[test]
 fn a_goal_no_route_reaches_exits_2_naming_the_obstacles() {
-    // The goal in a closed box.
+    // The goal in a closed box of four walls.
     let sc = map_with(
-        "[[obstacles]]\ntype = \"polygon\"\nvertices = [[2.0, -2.0], [6.0, -2.0], [6.0, 2.0], [2.0, 2.0], [2.0, -1.7], [5.7, -1.7], [5.7, 1.7], [2.3, 1.7], [2.3, -1.7], [2.0, -1.7]]\n",
+        "[[obstacles]]\ntype = \"polygon\"\nvertices = [[2.0, -2.0], [6.0, -2.0], [6.0, -1.7], [2.0, -1.7]]\n\
+         [[obstacles]]\ntype = \"polygon\"\nvertices = [[2.0, 1.7], [6.0, 1.7], [6.0, 2.0], [2.0, 2.0]]\n\
+         [[obstacles]]\ntype = \"polygon\"\nvertices = [[2.0, -1.7], [2.3, -1.7], [2.3, 1.7], [2.0, 1.7]]\n\
+         [[obstacles]]\ntype = \"polygon\"\nvertices = [[5.7, -1.7], [6.0, -1.7], [6.0, 1.7], [5.7, 1.7]]\n",
         "enclosed",
     );
     let out = temp_dir("enclosed-out");
@@ -192,7 +195,7 @@ fn a_goal_no_route_reaches_exits_2_naming_the_obstacles() {
         let r = coordinator(&a);
         r.expect_code(2);
         assert!(
-            r.stderr.contains("virtual_agent.goal") && r.stderr.contains("obstacles[0]"),
+            r.stderr.contains("virtual_agent.goal") && r.stderr.contains("obstacles[2]"),
             "{cmd}: {}",
             r.stderr
         );

@@ -88,3 +88,39 @@ fn rerun_check_says_what_is_missing_where_rerun_is_absent() {
     r.expect_code(2);
     assert!(r.stderr.contains("rerun not found"), "{r}");
 }
+
+#[test]
+fn launch_script_reads_the_robot_count_from_any_toml_form() {
+    // `robots = { count = 5, ... }`: an inline table, no `count =` line.
+    let text = std::fs::read_to_string(scenario("self_organize_5.toml")).unwrap();
+    let inline = text.replacen(
+        "[robots]\ncount = 5\nradius = 0.05\nrandom = { seed = 5, min = [-1.5, -1.5], max = [1.5, 1.5] }",
+        "robots = { count = 5, radius = 0.05, random = { seed = 5, min = [-1.5, -1.5], max = [1.5, 1.5] } }",
+        1,
+    );
+    assert_ne!(inline, text, "the shipped file changed; update this test");
+    // The inline table must come before the first [table].
+    let (head, rest) = inline.split_once("\n[fpf]").unwrap();
+    let dir = temp_dir("inline");
+    let sc = dir.join("inline.toml");
+    std::fs::write(&sc, format!("{head}\n[fpf]{rest}")).unwrap();
+    let out = dir.join("out");
+    let rid = run_id("inl");
+    let r = run(
+        Command::new(root().join("scripts/launch.sh"))
+            .arg(&sc)
+            .arg(&out)
+            .env("RUN_ID", rid.as_str())
+            .env("BIN_DIR", bin_dir())
+            .env("COORDINATOR_ARGS", "--no-plots"),
+        T,
+    );
+    r.expect_code(0);
+    let m = metrics(&out);
+    assert_eq!(m["robots"], 5);
+    assert_eq!(
+        m["runtime"]["reports"].as_object().map(|o| o.len()),
+        Some(5)
+    );
+    assert_clean(&rid);
+}
