@@ -455,8 +455,13 @@ impl Scenario {
     /// [`Scenario::validate`], returning the route it planned.
     fn check(&self) -> Result<Option<Route>, Issues> {
         let (mut issues, fpf) = self.parameter_issues();
-        // Start positions against each other, obstacles and the FPF's reach.
-        if issues.is_empty() {
+        // Start positions against each other, obstacles and the FPF's reach
+        // (without the reach if the FPF is invalid): whenever the robots
+        // and obstacles themselves are valid, so one pass reports them too.
+        let starts_checkable = !issues
+            .iter()
+            .any(|i| i.path.starts_with("robots") || i.path.starts_with("obstacles"));
+        if starts_checkable {
             match self.start_positions() {
                 Err(e) => issues.push(e),
                 Ok(starts) => self.check_starts(&starts, fpf, &mut issues),

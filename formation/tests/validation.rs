@@ -274,3 +274,38 @@ fn a_name_with_control_characters_is_refused() {
     // The message shows the character escaped, not raw.
     assert!(!msg.contains('\u{1b}'), "{msg:?}");
 }
+
+#[test]
+fn validate_reports_start_problems_alongside_parameter_problems() {
+    let base = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/narrow_passage.toml"),
+    )
+    .unwrap();
+    // dt NaN, robot 1 on robot 0, robot 2 inside the wall: all three at once.
+    let text = base
+        .replacen("dt = 0.01", "dt = nan", 1)
+        .replacen("[-3.5, 0.9]", "[-4.6, 0.5]", 1)
+        .replacen("[-3.2, -0.4]", "[0.0, 1.0]", 1);
+    let e = formation::Scenario::from_toml(&text)
+        .expect("parses")
+        .validate()
+        .expect_err("invalid");
+    let paths: Vec<&str> = e.0.iter().map(|i| i.path.as_str()).collect();
+    for p in ["dt", "robots.start[1]", "robots.start[2]"] {
+        assert!(paths.contains(&p), "{p} missing from {paths:?}");
+    }
+}
+
+#[test]
+fn validate_refuses_what_simulate_would_refuse() {
+    // s2 = 1e300: the design map has no ring; validate must say so, as
+    // compiling the model does.
+    let base = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/narrow_passage.toml"),
+    )
+    .unwrap();
+    let s = formation::Scenario::from_toml(&base.replacen("s2 = 2.4", "s2 = 1e300", 1)).unwrap();
+    let e = s.validate().expect_err("refused");
+    assert!(e.to_string().contains("fpf"), "{e}");
+    assert!(s.compile().is_err());
+}
