@@ -22,6 +22,42 @@ use sha2::{Digest, Sha256};
 use std::collections::BTreeSet;
 use std::io::Write;
 
+/// The trace digest (see the module docs), fed tick by tick: the one place
+/// its byte order is written, for the recorder and for anyone checking a
+/// `trace.csv` against its `metrics.json`.
+#[derive(Debug, Clone, Default)]
+pub struct TraceDigest(Sha256);
+
+impl TraceDigest {
+    /// Starts tick `tick`: the virtual agent and how many members follow.
+    pub fn tick(&mut self, tick: u64, va: &crate::dynamics::AgentState, members: usize) {
+        self.0.update(tick.to_le_bytes());
+        self.state(va);
+        self.0.update((members as u64).to_le_bytes());
+    }
+
+    /// One member of the current tick (in ascending slot order).
+    pub fn member(&mut self, id: usize, s: &crate::dynamics::AgentState) {
+        self.0.update((id as u64).to_le_bytes());
+        self.state(s);
+    }
+
+    fn state(&mut self, s: &crate::dynamics::AgentState) {
+        for x in [s.pos.x, s.pos.y, s.vel.x, s.vel.y] {
+            self.0.update(x.to_bits().to_le_bytes());
+        }
+    }
+
+    /// The digest in lower-case hex.
+    pub fn finish(self) -> String {
+        self.0
+            .finalize()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    }
+}
+
 /// Collision counts and the offenders.
 #[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct Collisions {
@@ -212,7 +248,7 @@ pub struct Recorder {
     metrics: Metrics,
     rr: BTreeSet<[usize; 2]>,
     ro: BTreeSet<usize>,
-    hasher: Sha256,
+    hasher: TraceDigest,
     trace: Option<Box<dyn Write + Send>>,
     ticks_csv: Option<Box<dyn Write + Send>>,
     io_error: Option<std::io::Error>,
@@ -253,7 +289,7 @@ impl Recorder {
             },
             rr: BTreeSet::new(),
             ro: BTreeSet::new(),
-            hasher: Sha256::new(),
+            hasher: TraceDigest::default(),
             trace,
             ticks_csv,
             io_error: None,
@@ -295,10 +331,6 @@ impl Recorder {
         snap: &S,
     ) -> TickSummary {
         let va = snap.virtual_agent();
-        self.hasher.update(tick.to_le_bytes());
-        for x in [va.pos.x, va.pos.y, va.vel.x, va.vel.y] {
-            self.hasher.update(x.to_bits().to_le_bytes());
-        }
         self.scratch_ids.clear();
         self.scratch_pts.clear();
         for id in 0..snap.slots() {
@@ -307,8 +339,7 @@ impl Recorder {
                 self.scratch_pts.push(s.pos);
             }
         }
-        self.hasher
-            .update((self.scratch_ids.len() as u64).to_le_bytes());
+        self.hasher.tick(tick, &va, self.scratch_ids.len());
         if self.trace.is_some() {
             self.write_line(
                 true,
@@ -322,10 +353,7 @@ impl Recorder {
         for k in 0..self.scratch_ids.len() {
             let id = self.scratch_ids[k];
             let Some(s) = snap.robot(id) else { continue };
-            self.hasher.update((id as u64).to_le_bytes());
-            for x in [s.pos.x, s.pos.y, s.vel.x, s.vel.y] {
-                self.hasher.update(x.to_bits().to_le_bytes());
-            }
+            self.hasher.member(id, &s);
             if self.trace.is_some() {
                 self.write_line(
                     true,
@@ -492,12 +520,7 @@ impl Recorder {
         m.collisions.robot_obstacle = m.collisions.robot_obstacle_robots.len();
         m.safety.robots = self.safety_robots.into_iter().collect();
         m.safety.guided_robots = self.guided_robots.into_iter().collect();
-        m.trace_digest = self
-            .hasher
-            .finalize()
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect();
+        m.trace_digest = self.hasher.finish();
         m.wall_time_s = wall_time_s;
         m.ticks_per_second = if wall_time_s > 0.0 {
             m.ticks as f64 / wall_time_s

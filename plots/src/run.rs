@@ -308,6 +308,46 @@ pub(crate) fn read_ticks(path: &Path) -> Result<Vec<TickRow>, PlotError> {
 /// per-tick vectors).
 const MAX_SLOTS: usize = 100_000;
 
+/// Refuses a `trace.csv` that is not the trace `metrics.json` describes
+/// (files of two runs in one directory): its digest, recomputed from the
+/// rows, must be the metrics' `trace_digest` (when the metrics have one).
+fn check_digest(
+    trace_path: &Path,
+    metrics_path: &Path,
+    metrics: &serde_json::Value,
+    ticks: &[u64],
+    va: &[AgentState],
+    robots: &[Vec<Option<AgentState>>],
+) -> Result<(), PlotError> {
+    let Some(want) = metrics["trace_digest"].as_str() else {
+        return Ok(());
+    };
+    let mut d = formation::metrics::TraceDigest::default();
+    for (k, &tick) in ticks.iter().enumerate() {
+        let members: Vec<(usize, &AgentState)> = robots[k]
+            .iter()
+            .enumerate()
+            .filter_map(|(id, r)| r.as_ref().map(|s| (id, s)))
+            .collect();
+        d.tick(tick, &va[k], members.len());
+        for (id, s) in members {
+            d.member(id, s);
+        }
+    }
+    let got = d.finish();
+    if got == want {
+        return Ok(());
+    }
+    Err(parse_err(
+        trace_path,
+        0,
+        format!(
+            "is not the trace of {} (digest {got}, the metrics say {want}): the directory holds files of two runs; run again into an empty directory",
+            metrics_path.display()
+        ),
+    ))
+}
+
 impl Run {
     /// Reads `scenario.json`, `trace.csv`, `ticks.csv` and (if present)
     /// `metrics.json` from a run's output directory.
@@ -403,6 +443,14 @@ impl Run {
             }),
             Err(_) => serde_json::Value::Null,
         };
+        check_digest(
+            &trace_path,
+            &metrics_path,
+            &metrics,
+            &ticks,
+            &va_full,
+            &robots,
+        )?;
         let deaths = find_deaths(&ticks, &robots);
         let route = parse_route(&metrics);
         let stall = parse_stall(&metrics);

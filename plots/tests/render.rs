@@ -290,6 +290,31 @@ fn kill_robot(dir: &Path, robot: i64, after: u64) {
         })
         .collect();
     std::fs::write(&p, kept.join("\n") + "\n").unwrap();
+    // The edited trace is no longer the one the metrics' digest names.
+    forget_digest(dir);
+}
+
+/// Drops `trace_digest` from a run's metrics.json (after editing its trace
+/// by hand, as these tests do to fake a fault).
+fn forget_digest(dir: &Path) {
+    let p = dir.join("metrics.json");
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    m["trace_digest"] = serde_json::Value::Null;
+    std::fs::write(&p, m.to_string()).unwrap();
+}
+
+#[test]
+fn a_trace_of_another_run_is_refused() {
+    // The case: two runs into one directory, the second without a
+    // trace: its metrics.json does not describe the trace left behind.
+    let dir = short_run("mixed", 300);
+    let other = short_run("mixed-other", 200);
+    std::fs::copy(other.join("metrics.json"), dir.join("metrics.json")).unwrap();
+    let e = plots::render_run(&dir, &plots::PlotOptions { png: false }).expect_err("refused");
+    assert!(e.to_string().contains("is not the trace of"), "{e}");
+    // Its own metrics are accepted.
+    plots::render_run(&other, &plots::PlotOptions { png: false }).expect("own trace");
 }
 
 /// One field of a protobuf message on the wire.
