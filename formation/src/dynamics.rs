@@ -639,16 +639,13 @@ impl Contacts {
 
     /// The same constraints, in the same order, as [`peer_constraints`].
     fn constrain(&self, model: &Model, r: f64, reach: f64, cons: &mut crate::safety::Constraints) {
-        let near = 2.0 * r + 2.0 * model.dt * reach;
-        for d in &self.found[..self.len] {
-            if d.x.abs() >= near || d.y.abs() >= near {
-                continue;
-            }
-            let dist = d.norm();
-            if dist > 0.0 {
-                cons.push(d / dist, dist - 2.0 * r, 0.5, model.dt, reach);
-            }
-        }
+        constrain_offsets(
+            model,
+            r,
+            reach,
+            self.found[..self.len].iter().copied(),
+            cons,
+        );
     }
 }
 
@@ -666,13 +663,25 @@ fn peer_constraints<S: Snapshot + ?Sized>(
     peers: impl IntoIterator<Item = usize>,
     cons: &mut crate::safety::Constraints,
 ) {
+    let offsets = peers
+        .into_iter()
+        .filter(|&j| j != i)
+        .filter_map(|j| snap.robot(j).map(|o| q - o.pos));
+    constrain_offsets(model, r, reach, offsets, cons);
+}
+
+/// The half-share constraint for each peer at offset `q - p` (in the
+/// order given) that a step at speed `reach` can meet: the one rule both
+/// [`peer_constraints`] and [`Contacts::constrain`] apply.
+fn constrain_offsets(
+    model: &Model,
+    r: f64,
+    reach: f64,
+    offsets: impl Iterator<Item = Vector2<f64>>,
+    cons: &mut crate::safety::Constraints,
+) {
     let near = 2.0 * r + 2.0 * model.dt * reach;
-    for j in peers {
-        if j == i {
-            continue;
-        }
-        let Some(o) = snap.robot(j) else { continue };
-        let d = q - o.pos;
+    for d in offsets {
         if d.x.abs() >= near || d.y.abs() >= near {
             continue;
         }

@@ -452,8 +452,8 @@ impl Scenario {
         self.check().map(|_| ())
     }
 
-    /// [`Scenario::validate`], returning the route it planned.
-    fn check(&self) -> Result<Option<Route>, Issues> {
+    /// [`Scenario::validate`], returning what it built on the way.
+    fn check(&self) -> Result<Checked, Issues> {
         let (mut issues, fpf) = self.parameter_issues();
         // Start positions against each other, obstacles and the FPF's reach
         // (without the reach if the FPF is invalid): whenever the robots
@@ -461,25 +461,26 @@ impl Scenario {
         let starts_checkable = !issues
             .iter()
             .any(|i| i.path.starts_with("robots") || i.path.starts_with("obstacles"));
+        let mut starts = Vec::new();
         if starts_checkable {
             match self.start_positions() {
                 Err(e) => issues.push(e),
-                Ok(starts) => self.check_starts(&starts, fpf, &mut issues),
+                Ok(s) => {
+                    self.check_starts(&s, fpf, &mut issues);
+                    starts = s;
+                }
             }
         }
-        let mut route = None;
-        if issues.is_empty() {
-            match self.compile_model().map(|m| self.plan_route(&m)) {
-                Ok(Ok(r)) => route = r,
-                Ok(Err(e)) => issues.push(e),
-                Err(e) => issues.extend(e.0),
-            }
+        if !issues.is_empty() {
+            return Err(Issues(issues));
         }
-        if issues.is_empty() {
-            Ok(route)
-        } else {
-            Err(Issues(issues))
-        }
+        let model = self.compile_model()?;
+        let route = self.plan_route(&model).map_err(|e| Issues(vec![e]))?;
+        Ok(Checked {
+            model,
+            route,
+            starts,
+        })
     }
 
     /// Every problem [`Scenario::validate`] finds except those of the start
@@ -825,9 +826,11 @@ impl Scenario {
     /// Compiles a *valid* scenario into its model and initial state
     /// (validating it first).
     pub fn compile(&self) -> Result<(Model, InitialState), Issues> {
-        let route = self.check()?;
-        let starts = self.start_positions().map_err(|e| Issues(vec![e]))?;
-        let model = self.compile_model()?;
+        let Checked {
+            model,
+            route,
+            starts,
+        } = self.check()?;
         let init = InitialState {
             va: AgentState::at_rest(self.virtual_agent.start),
             robots: starts
@@ -989,6 +992,13 @@ fn pull_clearance(model: &Model) -> f64 {
         .map(|k| span * k as f64 / n as f64)
         .find(|&d| rep.in_range(d) && rep.magnitude(d) > pull)
         .map_or(0.0, |d| d + span / n as f64)
+}
+
+/// What a successful [`Scenario::check`] built: nothing is computed twice.
+struct Checked {
+    model: Model,
+    route: Option<Route>,
+    starts: Vec<[f64; 2]>,
 }
 
 /// The state at tick 0.
