@@ -7,25 +7,18 @@
 //! [`exit`], the robot's column of the shared table in [`ipc_types::exit`]
 //! (`robot-agent --help` lists them).
 
-pub mod wire_snapshot;
-
 use clap::Parser;
-use formation::dynamics::{near_in_order, step_robot_detailed, SearchHint, Step};
+use formation::dynamics::Step;
 use formation::{Model, Scenario};
-use iceoryx2::node::NodeView;
-use iceoryx2::port::listener::ListenerWaitError;
-use iceoryx2::port::writer::{EntryHandleMutError, WriterCreateError};
-use iceoryx2::prelude::*;
-use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
-use ipc_types::wake::{WakeMode, WakePage, Woken};
-use ipc_types::{
-    announce_service, done_event, done_event_id, node_builder, report_service, run_config,
-    snapshot_service, tick_event, AnnounceHeader, Report, ReportKind, RobotSlot, RunId, SlotStatus,
-    SnapshotHeader, SnapshotKind, PROTOCOL_VERSION, REPORT_ENTRIES,
+use ipc_types::{ReportKind, RunId, SlotStatus, SnapshotKind};
+use runtime::iox::{Iceoryx2Robot, RobotNode};
+use runtime::{
+    Announcement, Identity, Neighbours, RobotLink, TickWait, TransportError, WireSnapshot,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use wire_snapshot::WireSnapshot;
+
+pub use ipc_types::Report;
 
 /// Exit codes: the robot's constants of the shared table [`ipc_types::exit`].
 pub use ipc_types::exit::robot as exit;
@@ -52,7 +45,7 @@ pub struct Args {
     pub coordinator_timeout_ms: u64,
 }
 
-use ipc_types::common::{hex, positive_seconds, process_alive};
+use ipc_types::common::{hex, positive_seconds};
 
 /// Why a robot stopped with a non-zero exit code.
 #[derive(Debug, thiserror::Error)]
@@ -104,8 +97,18 @@ impl AgentError {
     }
 }
 
-fn ipc<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> AgentError {
-    move |e| AgentError::Ipc(format!("{what}: {e:?}"))
+impl From<TransportError> for AgentError {
+    fn from(e: TransportError) -> AgentError {
+        match e {
+            TransportError::Mismatch(m) => AgentError::Mismatch(m),
+            TransportError::NoCoordinator { run, secs } => AgentError::NoCoordinator { run, secs },
+            TransportError::Terminated => AgentError::Terminated,
+            TransportError::Duplicate(id) => AgentError::Duplicate(id),
+            e @ (TransportError::Ipc { .. } | TransportError::InUse(_)) => {
+                AgentError::Ipc(e.to_string())
+            }
+        }
+    }
 }
 
 /// What a finished robot did.
@@ -156,15 +159,6 @@ pub fn main_with(hook: &mut Hook<'_>) -> i32 {
     }
 }
 
-/// Unique incarnation number of this process (pid and start time).
-fn incarnation() -> u64 {
-    let t = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0);
-    (t << 20) ^ std::process::id() as u64
-}
-
 /// Joins the run and runs until the coordinator ends it. On the way out,
 /// if this robot was the run's last live process (the coordinator is gone
 /// or never came), it removes what the run left in shared memory.
@@ -174,32 +168,20 @@ pub fn run(args: &Args) -> Result<Summary, AgentError> {
 
 /// [`run`] with a fault-injection hook.
 pub fn run_with(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
-    let result = run_inner(args, hook);
+    let run = RunId::parse(&args.run_id)
+        .map_err(|e| AgentError::InvalidInput(format!("--run-id {}: {e}", args.run_id)))?;
+    let result = join(args, &run).and_then(|mut robot| robot.run(hook));
     // After a normal end the coordinator cleans up; after a failure this
     // robot may be the run's last process.
-    if let (Err(_), Ok(run)) = (&result, RunId::parse(&args.run_id)) {
-        if !any_live_node(&run) {
-            let _ = ipc_types::remove_run_leftovers(&run);
-        }
+    if result.is_err() {
+        runtime::iox::clean_up_if_last(&run);
     }
     result
 }
 
-fn any_live_node(run: &RunId) -> bool {
-    let mut alive = false;
-    let _ = Node::<ipc::Service>::list(&run_config(run), |state| {
-        if matches!(state, NodeState::Alive(_)) {
-            alive = true;
-            return CallbackProgression::Stop;
-        }
-        CallbackProgression::Continue
-    });
-    alive
-}
-
-fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
-    let run = RunId::parse(&args.run_id)
-        .map_err(|e| AgentError::InvalidInput(format!("--run-id {}: {e}", args.run_id)))?;
+/// The handshake: the node, the announcement and its checks, the ports,
+/// and the hello.
+fn join(args: &Args, run: &RunId) -> Result<Robot<Iceoryx2Robot>, AgentError> {
     let expected = match &args.scenario {
         Some(p) => Some(
             Scenario::load(p)
@@ -208,101 +190,51 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
         ),
         None => None,
     };
-    let node = node_builder(&run)
-        .name(&NodeName::new(&format!("robot-{}", args.id)).map_err(ipc("node name"))?)
-        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-        .create::<ipc::Service>()
-        .map_err(ipc("create node"))?;
-    // Another live process with this robot id: refuse rather than corrupt
-    // its reports. An flock on a per-id file is O(1) (listing every node
-    // made start-up O(N^2)) and dies with its process.
-    let _id_lock = IdLock::acquire(&run, args.id)?;
-    // The first wait installs iceoryx2's SIGINT/SIGTERM capture.
-    if node.wait(Duration::ZERO).is_err() {
-        return Err(AgentError::Terminated);
-    }
-
-    // 1. The announcement: protocol version and scenario.
+    let node = RobotNode::create(run, args.id)?;
     let deadline = Instant::now() + Duration::from_secs_f64(args.join_timeout_s);
-    let mut pause = Duration::from_millis(2);
-    let announce = loop {
-        match node
-            .service_builder(&announce_service())
-            .publish_subscribe::<[u8]>()
-            .user_header::<AnnounceHeader>()
-            .open()
-        {
-            Ok(s) => break s,
-            Err(e @ PublishSubscribeOpenError::IncompatibleTypes) => {
-                return Err(AgentError::Mismatch(format!(
-                    "the coordinator's wire types differ from this robot-agent's ({e:?}): use binaries of the same version (protocol {PROTOCOL_VERSION})"
-                )));
-            }
-            Err(e) if Instant::now() < deadline => {
-                tracing::trace!(error = ?e, "announce service not open yet");
-                if node.wait(pause).is_err() {
-                    return Err(AgentError::Terminated);
-                }
-                pause = (pause * 2).min(Duration::from_millis(50));
-            }
-            Err(e) => {
-                tracing::debug!(error = ?e, "announce service did not open");
-                return Err(AgentError::NoCoordinator {
-                    run: run.to_string(),
-                    secs: args.join_timeout_s,
-                });
-            }
-        }
+    let announced = node.announcement(deadline, args.join_timeout_s)?;
+    let (scenario, model) = check_announcement(args, &announced, expected)?;
+    let link = node.open(&announced, scenario.robots.count, deadline)?;
+    let me = Identity {
+        id: args.id,
+        pid: std::process::id(),
+        incarnation: Identity::fresh_incarnation(),
+        hash: announced.scenario_hash,
     };
-    let announce_sub = announce
-        .subscriber_builder()
-        .create()
-        .map_err(ipc("announce subscriber"))?;
-    // Poll with a growing pause (2 ms to 50 ms): thousands of robots
-    // polling at 100 Hz while the rest start would starve the coordinator.
-    let mut pause = Duration::from_millis(2);
-    let (header, text) = loop {
-        if let Some(sample) = announce_sub.receive().map_err(ipc("announce receive"))? {
-            break (
-                *sample.user_header(),
-                String::from_utf8_lossy(sample.payload()).into_owned(),
-            );
-        }
-        if Instant::now() >= deadline {
-            return Err(AgentError::NoCoordinator {
-                run: run.to_string(),
-                secs: args.join_timeout_s,
-            });
-        }
-        if node.wait(pause).is_err() {
-            return Err(AgentError::Terminated);
-        }
-        pause = (pause * 2).min(Duration::from_millis(50));
+    let mut robot = Robot {
+        link,
+        me,
+        model,
+        run: run.clone(),
+        coordinator_timeout: Duration::from_millis(args.coordinator_timeout_ms),
     };
-    drop(announce_sub);
-    if header.protocol_version != PROTOCOL_VERSION {
-        return Err(AgentError::Mismatch(format!(
-            "the coordinator speaks protocol {}, this robot-agent speaks {PROTOCOL_VERSION}: use binaries of the same version",
-            header.protocol_version
-        )));
-    }
-    let scenario = Scenario::from_canonical_json(&text)
+    robot.link.send(&me.report(ReportKind::Hello, 0, None))?;
+    tracing::info!(robot = me.id, run = %run, "joined");
+    Ok(robot)
+}
+
+/// The announced scenario, checked against its hash, the expected
+/// scenario and this robot's id; and its model.
+fn check_announcement(
+    args: &Args,
+    announced: &Announcement,
+    expected: Option<[u8; 32]>,
+) -> Result<(Scenario, Model), AgentError> {
+    let scenario = Scenario::from_canonical_json(&announced.scenario)
         .map_err(|e| AgentError::Mismatch(format!("announced scenario does not parse: {e}")))?;
-    if scenario.hash() != header.scenario_hash {
+    if scenario.hash() != announced.scenario_hash {
         return Err(AgentError::Mismatch(
             "announced scenario does not match its announced hash".into(),
         ));
     }
-    if let Some(h) = expected {
-        if h != header.scenario_hash {
-            return Err(AgentError::Mismatch(format!(
-                "scenario mismatch: {} (hash {}) is not the scenario the coordinator runs ({}, hash {}); refusing to run",
-                args.scenario.as_ref().map(|p| p.display().to_string()).unwrap_or_default(),
-                hex(&h),
-                scenario.name,
-                hex(&header.scenario_hash)
-            )));
-        }
+    if let Some(h) = expected.filter(|h| *h != announced.scenario_hash) {
+        return Err(AgentError::Mismatch(format!(
+            "scenario mismatch: {} (hash {}) is not the scenario the coordinator runs ({}, hash {}); refusing to run",
+            args.scenario.as_ref().map(|p| p.display().to_string()).unwrap_or_default(),
+            hex(&h),
+            scenario.name,
+            hex(&announced.scenario_hash)
+        )));
     }
     let capacity = scenario.robots.count as u32;
     if args.id >= capacity {
@@ -319,386 +251,183 @@ fn run_inner(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
     let model = scenario
         .compile_model()
         .map_err(|e| AgentError::Mismatch(format!("announced scenario is invalid: {e}")))?;
+    Ok((scenario, model))
+}
 
-    // 2. Ports.
-    let snapshot = node
-        .service_builder(&snapshot_service())
-        .publish_subscribe::<[RobotSlot]>()
-        .user_header::<SnapshotHeader>()
-        .open()
-        .map_err(ipc("open snapshot service"))?;
-    let snap_sub = snapshot
-        .subscriber_builder()
-        .buffer_size(1)
-        .create()
-        .map_err(ipc("snapshot subscriber"))?;
-    // Ticks are announced by the futex page (one broadcast per tick) or,
-    // the fallback, by iceoryx2 events (one datagram per robot).
-    let wake_mode = WakeMode::from_u32(header.wake).ok_or_else(|| {
-        AgentError::Mismatch(format!(
-            "the coordinator announced wake mode {}, which this robot-agent does not know: use binaries of the same version",
-            header.wake
-        ))
-    })?;
-    let ticks = match wake_mode {
-        WakeMode::Futex => {
-            let page = WakePage::open(&run).map_err(|e| AgentError::Ipc(e.to_string()))?;
-            if page.capacity() != scenario.robots.count {
-                return Err(AgentError::Mismatch(format!(
-                    "the wake page {} has {} robot slots, the announced scenario {}",
-                    page.path().display(),
-                    page.capacity(),
-                    scenario.robots.count
-                )));
-            }
-            TickSource::Futex(page)
-        }
-        WakeMode::Events => {
-            let tick = node
-                .service_builder(&tick_event())
-                .event()
-                .open()
-                .map_err(ipc("open tick event"))?;
-            let listener = tick
-                .listener_builder()
-                .create()
-                .map_err(ipc("tick listener"))?;
-            TickSource::Events(Box::new(listener))
-        }
-    };
-    let wake = match &ticks {
-        TickSource::Futex(w) => Some(w),
-        TickSource::Events(_) => None,
-    };
-    // Read before the hello: the first broadcast comes after it.
-    let mut seen_seq = wake.map_or(0, |w| w.seq());
-    let done = node
-        .service_builder(&done_event())
-        .event()
-        .open()
-        .map_err(ipc("open done event"))?;
-    let done_notifier = done
-        .notifier_builder()
-        .create()
-        .map_err(ipc("done notifier"))?;
-    // The report: the one entry of this robot's blackboard, overwritten
-    // with every report (the coordinator reads the newest once per tick).
-    let report = node
-        .service_builder(&report_service(args.id))
-        .blackboard_opener::<u32>()
-        .open()
-        .map_err(ipc("open report blackboard"))?;
-    let mut pause = Duration::from_millis(2);
-    let report_writer = loop {
-        match report.writer_builder().create() {
-            Ok(w) => break w,
-            // The blackboard has one writer. This process holds the id's
-            // lock, so the writer there is a dead incarnation's whose node
-            // nobody has cleaned up yet (a fast restart from outside).
-            Err(WriterCreateError::ExceedsMaxSupportedWriters) if Instant::now() < deadline => {
-                let removed = ipc_types::remove_dead_nodes(&run);
-                tracing::debug!(removed, "report writer taken by a dead incarnation");
-                if node.wait(pause).is_err() {
+/// A joined robot: its link, who it is, and its model.
+struct Robot<L: RobotLink> {
+    link: L,
+    me: Identity,
+    model: Model,
+    run: RunId,
+    coordinator_timeout: Duration,
+}
+
+/// What one snapshot asks of this robot.
+enum Turn {
+    /// Nothing (an old tick, or not admitted yet).
+    Skip,
+    /// Report this step (computed from snapshot `tick`).
+    Step(u64, Step),
+    /// The run ended normally.
+    End(u64),
+}
+
+impl<L: RobotLink> Robot<L> {
+    /// The tick loop: wait, read the newest snapshot, step, report.
+    fn run(&mut self, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
+        let cycle = self.coordinator_timeout.min(Duration::from_millis(100));
+        let mut state = LoopState::default();
+        loop {
+            let woken = self.link.wait_tick(cycle)?;
+            // The termination check costs a syscall: it runs after an
+            // interrupted or idle wait and every 16th tick. A signal mostly
+            // lands while the robot sleeps in the wait, which it
+            // interrupts at once.
+            state.unchecked += 1;
+            if woken != TickWait::Tick || state.unchecked >= 16 {
+                state.unchecked = 0;
+                if woken == TickWait::Interrupted || self.link.terminated() {
                     return Err(AgentError::Terminated);
                 }
-                pause = (pause * 2).min(Duration::from_millis(50));
             }
-            Err(e) => return Err(ipc("report writer")(e)),
-        }
-    };
-    // The first free entry: an entry stays taken after its writer crashed.
-    let mut report_entry = None;
-    for k in 0..REPORT_ENTRIES {
-        match report_writer.entry::<Report>(&k) {
-            Ok(e) => {
-                report_entry = Some(e);
-                break;
+            let (me, model) = (self.me, &self.model);
+            let turn = self.link.latest(|snap| state.turn(me, model, snap))?;
+            match turn {
+                None => self.on_idle(&mut state)?,
+                Some(turn) => {
+                    state.idle_since = None;
+                    match turn? {
+                        Turn::Skip => {}
+                        Turn::End(tick) => {
+                            let _ = self.link.send(&me.report(ReportKind::Bye, tick, None));
+                            return Ok(Summary { steps: state.steps });
+                        }
+                        Turn::Step(tick, step) => self.report(tick, step, hook, &mut state)?,
+                    }
+                }
             }
-            Err(EntryHandleMutError::HandleAlreadyExists) => continue,
-            Err(e) => return Err(ipc("report entry")(e)),
         }
     }
-    let report_entry = report_entry.ok_or_else(|| {
-        AgentError::Ipc(format!(
-            "every one of the {REPORT_ENTRIES} report entries of {} is held by an earlier process of robot {} that crashed (iceoryx2 0.10 does not free a crashed writer's entry): one robot id runs as at most {REPORT_ENTRIES} processes in one run (so it rejoins after at most {} crashes); start a new run",
-            report_service(args.id),
-            args.id,
-            REPORT_ENTRIES - 1
-        ))
-    })?;
 
-    let me = Me {
-        id: args.id,
-        pid: std::process::id(),
-        incarnation: incarnation(),
-        hash: header.scenario_hash,
-    };
-    let report = |kind: ReportKind, tick: u64, pos: [f64; 2], vel: [f64; 2]| Report {
-        protocol_version: PROTOCOL_VERSION,
-        kind: kind.as_u32(),
-        robot: me.id,
-        pid: me.pid,
-        tick,
-        incarnation: me.incarnation,
-        scenario_hash: me.hash,
-        pos,
-        vel,
-        flags: 0,
-        _reserved: 0,
-    };
-    let send_report = |r: Report| -> Result<(), AgentError> {
-        report_entry.update_with_copy(r);
-        match (wake, r.report_kind()) {
-            // Step reports are counted on the futex page; hellos and byes
-            // (rare, outside the tick's collection) stay iceoryx2 events.
-            (Some(w), Some(ReportKind::Step)) => w.report_done(me.id as usize),
-            _ => {
-                done_notifier
-                    .notify_with_custom_event_id(done_event_id(me.id))
-                    .map_err(ipc("notify done"))?;
+    /// Reports a step (through the fault-injection hook).
+    fn report(
+        &mut self,
+        tick: u64,
+        step: Step,
+        hook: &mut Hook<'_>,
+        state: &mut LoopState,
+    ) -> Result<(), AgentError> {
+        state.last_state = Some(step.state);
+        let mut r = self.me.report(ReportKind::Step, tick + 1, Some(step.state));
+        r.flags = step.flags;
+        match hook(tick, &mut r) {
+            Action::Send => {}
+            Action::Crash => {
+                // SAFETY: _exit ends the process at once, like a crash: no destructors run.
+                unsafe { libc::_exit(exit::SIMULATED_CRASH) }
             }
+            Action::Hang(d) => std::thread::sleep(d),
         }
+        self.link.send(&r)?;
+        state.steps += 1;
         Ok(())
-    };
-    let send = |kind: ReportKind, tick: u64, pos: [f64; 2], vel: [f64; 2]| {
-        send_report(report(kind, tick, pos, vel))
-    };
-    send(ReportKind::Hello, 0, [0.0; 2], [0.0; 2])?;
-    tracing::info!(robot = me.id, run = %run, "joined");
+    }
 
-    // 3. Ticks.
-    let cycle = Duration::from_millis(args.coordinator_timeout_ms.min(100));
-    let coordinator_timeout = Duration::from_millis(args.coordinator_timeout_ms);
-    let mut last_tick: Option<u64> = None;
-    // Since when no snapshot came (read the clock only while idle: a
-    // clock read per tick showed up at 10 % of a robot's time at N = 256).
-    let mut idle_since: Option<Instant> = None;
-    let mut steps = 0;
-    let mut was_member = false;
-    let mut last_state: Option<formation::AgentState> = None;
-    // `node.wait(0)` (iceoryx2's latched SIGINT/SIGTERM) costs a syscall:
-    // it runs after an interrupted or idle wait and every 16th tick. A
-    // signal mostly lands while the robot sleeps in the wait, which it
-    // interrupts at once.
-    let mut ticks_unchecked = 0u32;
-    let mut near: Vec<usize> = Vec::new();
-    let mut hint = SearchHint::default();
-    loop {
-        let (interrupted, idle) = match &ticks {
-            TickSource::Futex(w) => match w.wait_tick(seen_seq, cycle) {
-                Woken::Tick(s) => {
-                    seen_seq = s;
-                    (false, false)
-                }
-                Woken::TimedOut => (false, true),
-                Woken::Interrupted => (true, false),
-            },
-            TickSource::Events(l) => {
-                let waited = l.timed_wait(|_| {}, cycle);
-                let interrupted = waited
-                    .as_ref()
-                    .is_err_and(|e| *e == ListenerWaitError::InterruptSignal);
-                if !interrupted {
-                    waited.map_err(ipc("wait for tick"))?;
-                }
-                (interrupted, false)
-            }
-        };
-        ticks_unchecked += 1;
-        if interrupted || idle || ticks_unchecked >= 16 {
-            ticks_unchecked = 0;
-            if interrupted || node.wait(Duration::ZERO).is_err() {
-                return Err(AgentError::Terminated);
-            }
+    /// No snapshot came: after the coordinator timeout, check that the
+    /// coordinator is alive, and brake to a stop if it is not.
+    fn on_idle(&mut self, state: &mut LoopState) -> Result<(), AgentError> {
+        // The clock is read only while idle: a clock read per tick showed
+        // up at 10 % of a robot's time at N = 256.
+        let since = *state.idle_since.get_or_insert_with(Instant::now);
+        if since.elapsed() < self.coordinator_timeout {
+            return Ok(());
         }
-        // The subscriber's buffer holds one sample (safe overflow keeps
-        // the newest), so one receive gets the latest snapshot.
-        let latest = snap_sub.receive().map_err(ipc("receive snapshot"))?;
-        let Some(sample) = latest else {
-            let since = *idle_since.get_or_insert_with(Instant::now);
-            if since.elapsed() >= coordinator_timeout {
-                if !process_alive(header.coordinator_pid) && !coordinator_alive(&run) {
-                    if let Some(state) = last_state {
-                        let (rest, secs) = formation::dynamics::brake(&model, state);
-                        tracing::warn!(
-                            robot = me.id,
-                            speed = state.vel.norm(),
-                            stop_s = secs,
-                            x = rest.pos.x,
-                            y = rest.pos.y,
-                            "coordinator lost: braking to a stop"
-                        );
-                        eprintln!(
-                            "robot-agent {}: coordinator lost; braking from {:.3} m/s, at rest after {secs:.2} s at ({:.3}, {:.3})",
-                            me.id,
-                            state.vel.norm(),
-                            rest.pos.x,
-                            rest.pos.y
-                        );
-                    }
-                    return Err(AgentError::CoordinatorLost(run.to_string()));
-                }
-                idle_since = Some(Instant::now());
-            }
-            continue;
-        };
-        idle_since = None;
-        let h = *sample.user_header();
+        if self.link.coordinator_alive() {
+            state.idle_since = Some(Instant::now());
+            return Ok(());
+        }
+        if let Some(s) = state.last_state {
+            brake(&self.model, self.me.id, s);
+        }
+        Err(AgentError::CoordinatorLost(self.run.to_string()))
+    }
+}
+
+/// What the tick loop carries from one tick to the next.
+#[derive(Default)]
+struct LoopState {
+    last_tick: Option<u64>,
+    /// Since when no snapshot came.
+    idle_since: Option<Instant>,
+    steps: u64,
+    was_member: bool,
+    last_state: Option<formation::AgentState>,
+    /// Ticks since the last termination check.
+    unchecked: u32,
+    near: Neighbours,
+}
+
+impl LoopState {
+    /// What snapshot `snap` asks of robot `me`.
+    fn turn(
+        &mut self,
+        me: Identity,
+        model: &Model,
+        snap: WireSnapshot<'_>,
+    ) -> Result<Turn, AgentError> {
+        let h = snap.header;
+        let member = snap.is_member(me.id, me.incarnation);
         if h.snapshot_kind() == Some(SnapshotKind::Stop) {
-            let still_member = sample.payload().get(me.id as usize).is_some_and(|s| {
-                s.slot_status() == Some(SlotStatus::Member) && s.incarnation == me.incarnation
-            });
-            if was_member && !still_member {
+            if self.was_member && !member {
                 // Removed (e.g. after hanging) before the run ended.
                 return Err(AgentError::Removed(me.id));
             }
-            let _ = send(ReportKind::Bye, h.tick, [0.0; 2], [0.0; 2]);
-            return Ok(Summary { steps });
+            return Ok(Turn::End(h.tick));
         }
-        if last_tick.is_some_and(|t| h.tick <= t) {
-            continue;
+        if self.last_tick.is_some_and(|t| h.tick <= t) {
+            return Ok(Turn::Skip);
         }
-        last_tick = Some(h.tick);
-        let slots = sample.payload();
-        let mine = slots
+        self.last_tick = Some(h.tick);
+        let slot = snap
+            .slots
             .get(me.id as usize)
             .filter(|s| s.slot_status() == Some(SlotStatus::Member));
-        match mine {
-            None if was_member => return Err(AgentError::Removed(me.id)),
-            None => continue,
+        match slot {
+            None if self.was_member => return Err(AgentError::Removed(me.id)),
+            None => return Ok(Turn::Skip),
             // The slot still shows an earlier incarnation: not admitted yet.
-            Some(slot) if slot.incarnation != me.incarnation && !was_member => continue,
-            Some(slot) if slot.incarnation != me.incarnation => {
-                return Err(AgentError::Removed(me.id))
-            }
-            Some(_) => was_member = true,
+            Some(_) if !member && !self.was_member => return Ok(Turn::Skip),
+            Some(_) if !member => return Err(AgentError::Removed(me.id)),
+            Some(_) => self.was_member = true,
         }
-        let snap = WireSnapshot { header: &h, slots };
-        let i = me.id as usize;
-        // With a cut-off and the coordinator's grid order in the snapshot:
-        // the neighbours by binary search (the same set as a scan, so the
-        // same bits); otherwise, or if the order does not fit, a scan.
-        let indexed = match (model.robot_repulsion.cutoff, slots.get(i)) {
-            (Some(c), Some(mine)) if h.ordered > 0 && h.ordered == h.members => {
-                let ranked = |k: usize| {
-                    slots.get(k).map_or((i64::MAX, i64::MAX, usize::MAX), |s| {
-                        (
-                            s.order_cell[0] as i64,
-                            s.order_cell[1] as i64,
-                            s.order as usize,
-                        )
-                    })
-                };
-                let p = nalgebra::Vector2::new(mine.pos[0], mine.pos[1]);
-                near_in_order(
-                    &snap,
-                    c,
-                    h.ordered as usize,
-                    ranked,
-                    p,
-                    &mut near,
-                    &mut hint,
-                )
-            }
-            _ => false,
-        };
-        let stepped = if indexed {
-            step_robot_detailed(&model, &snap, i, near.iter().copied())
-        } else {
-            step_robot_detailed(&model, &snap, i, 0..slots.len())
-        };
-        if let Some(Step { state: next, flags }) = stepped {
-            drop(sample);
-            last_state = Some(next);
-            let mut r = report(
-                ReportKind::Step,
-                h.tick + 1,
-                [next.pos.x, next.pos.y],
-                [next.vel.x, next.vel.y],
-            );
-            r.flags = flags;
-            match hook(h.tick, &mut r) {
-                Action::Send => {}
-                Action::Crash => {
-                    // SAFETY: _exit ends the process at once, like a crash: no destructors run.
-                    unsafe { libc::_exit(exit::SIMULATED_CRASH) }
-                }
-                Action::Hang(d) => std::thread::sleep(d),
-            }
-            send_report(r)?;
-            steps += 1;
-        }
+        Ok(match snap.step(model, me.id as usize, &mut self.near) {
+            Some(step) => Turn::Step(h.tick, step),
+            None => Turn::Skip,
+        })
     }
 }
 
-/// How this robot learns that a new snapshot is out.
-enum TickSource {
-    /// The run's futex page.
-    Futex(WakePage),
-    /// An iceoryx2 event listener (the fallback).
-    Events(Box<iceoryx2::port::listener::Listener<ipc::Service>>),
-}
-
-struct Me {
-    id: u32,
-    pid: u32,
-    incarnation: u64,
-    hash: [u8; 32],
-}
-
-/// An exclusive lock on `<run root>/robot-<id>.lock`, held for the
-/// process's life; the file is removed when the lock is dropped.
-struct IdLock {
-    path: PathBuf,
-    _file: std::fs::File,
-}
-
-impl IdLock {
-    fn acquire(run: &RunId, id: u32) -> Result<IdLock, AgentError> {
-        use std::os::fd::AsRawFd;
-        let dir = ipc_types::run_root_path(run);
-        std::fs::create_dir_all(&dir)
-            .map_err(|e| AgentError::Ipc(format!("create {}: {e}", dir.display())))?;
-        let path = dir.join(format!("robot-{id}.lock"));
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(&path)
-            .map_err(|e| AgentError::Ipc(format!("open {}: {e}", path.display())))?;
-        // SAFETY: flock on a descriptor this function owns.
-        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
-            return Err(AgentError::Duplicate(id));
-        }
-        Ok(IdLock { path, _file: file })
-    }
-}
-
-impl Drop for IdLock {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.path);
-    }
+/// The coordinator is lost: brake to a stop from `state`, saying where.
+fn brake(model: &Model, id: u32, state: formation::AgentState) {
+    let (rest, secs) = formation::dynamics::brake(model, state);
+    tracing::warn!(
+        robot = id,
+        speed = state.vel.norm(),
+        stop_s = secs,
+        x = rest.pos.x,
+        y = rest.pos.y,
+        "coordinator lost: braking to a stop"
+    );
+    eprintln!(
+        "robot-agent {id}: coordinator lost; braking from {:.3} m/s, at rest after {secs:.2} s at ({:.3}, {:.3})",
+        state.vel.norm(),
+        rest.pos.x,
+        rest.pos.y
+    );
 }
 
 /// Whether a live node named `coordinator` exists in the run.
 pub fn coordinator_alive(run: &RunId) -> bool {
-    let cfg = run_config(run);
-    let mut alive = false;
-    let _ = Node::<ipc::Service>::list(&cfg, |state| {
-        if let NodeState::Alive(view) = &state {
-            if view
-                .details()
-                .as_ref()
-                .is_some_and(|d| d.name().as_str() == "coordinator")
-            {
-                alive = true;
-                return CallbackProgression::Stop;
-            }
-        }
-        CallbackProgression::Continue
-    });
-    alive
+    runtime::iox::coordinator_alive(run)
 }
-
-/// Keeps [`Model`] referenced in docs.
-pub type RobotModel = Model;

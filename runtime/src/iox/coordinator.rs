@@ -1,0 +1,481 @@
+//! The coordinator's end of the iceoryx2 transport.
+//!
+//! Services of one run (names in [`ipc_types::names`]):
+//! - `fpf/announce`: publish-subscribe with history 1, the scenario in
+//!   canonical JSON behind an [`AnnounceHeader`];
+//! - `fpf/snapshot`: publish-subscribe, one sample per tick, read in place;
+//! - `fpf/tick` and `fpf/done`: events (the fallback wake-up, and hellos);
+//! - `fpf/report/<id>`: one blackboard per robot, whose entries robot
+//!   processes overwrite with every report;
+//! - the futex page ([`ipc_types::wake`]), the default wake-up.
+
+use crate::codec::SnapshotOut;
+use crate::transport::{Announcement, CoordinatorLink, TransportError};
+use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::reader::{BlackboardValue, EntryHandle, Reader};
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use ipc_types::common::process_alive;
+use ipc_types::wake::{WakeMode, WakePage};
+use ipc_types::{
+    announce_service, done_event, node_builder, remove_run_leftovers, report_service, run_config,
+    snapshot_service, tick_event, AnnounceHeader, Report, ReportKind, RobotSlot, RunId,
+    SnapshotHeader, PROTOCOL_VERSION, REPORT_ENTRIES,
+};
+use std::time::{Duration, Instant};
+
+// Every fault plan the simulator accepts can be run multi-process.
+const _: () =
+    assert!(formation::faults::MAX_RESTARTS_PER_ROBOT == ipc_types::REPORT_ENTRIES as usize - 1);
+
+use TransportError as E;
+
+/// Names of the live nodes of a run (the coordinator, robots).
+fn live_nodes(run: &RunId) -> Vec<String> {
+    let mut out = Vec::new();
+    let _ = Node::<ipc::Service>::list(&run_config(run), |s| {
+        if let NodeState::Alive(v) = &s {
+            out.push(
+                v.details()
+                    .as_ref()
+                    .map(|d| d.name().as_str().to_string())
+                    .unwrap_or_else(|| "?".into()),
+            );
+        }
+        CallbackProgression::Continue
+    });
+    out
+}
+
+/// Robot `id`'s reports: its `fpf/report/<id>` blackboard, one entry of
+/// which the robot process overwrites with every report
+/// ([`ipc_types::REPORT_ENTRIES`] says why there are several).
+///
+/// A blackboard rather than a publish-subscribe service: a report is read
+/// once per tick and only the newest counts, so a queue buys nothing, and
+/// writing an entry is a copy into a lock-free cell where sending a sample
+/// loans, delivers and later reclaims a chunk. At N = 1024 the sample path
+/// was about 9 % of a robot's CPU and 4 % of the coordinator's (perf).
+struct ReportEntry {
+    entries: Vec<EntryHandle<ipc::Service, u32, Report>>,
+    /// Per entry, the value read last: a re-read of the same write is skipped.
+    last: Vec<Option<BlackboardValue<Report>>>,
+    /// The entry of the robot's current process (the one its hello came on).
+    current: usize,
+    _reader: Reader<ipc::Service, u32>,
+}
+
+impl ReportEntry {
+    fn open(node: &Node<ipc::Service>, id: u32) -> Result<ReportEntry, E> {
+        let mut board = node
+            .service_builder(&report_service(id))
+            .blackboard_creator::<u32>()
+            .max_readers(1)
+            .max_nodes(4);
+        for k in 0..REPORT_ENTRIES {
+            board = board.add::<Report>(k, Report::default());
+        }
+        let svc = board.create().map_err(E::ipc("create report blackboard"))?;
+        let reader = svc
+            .reader_builder()
+            .create()
+            .map_err(E::ipc("report reader"))?;
+        let entries = (0..REPORT_ENTRIES)
+            .map(|k| reader.entry::<Report>(&k))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(E::ipc("report entry"))?;
+        Ok(ReportEntry {
+            last: (0..entries.len()).map(|_| None).collect(),
+            entries,
+            current: 0,
+            _reader: reader,
+        })
+    }
+
+    /// Entry `k`'s report if it was written since it was last read.
+    fn take_entry(&mut self, k: usize) -> Option<Report> {
+        let entry = &self.entries[k];
+        if self.last[k]
+            .as_ref()
+            .is_some_and(|l| entry.is_up_to_date(l))
+        {
+            return None;
+        }
+        let v = entry.get();
+        let r = *v;
+        self.last[k] = Some(v);
+        // An entry's initial value (all zero) is no report.
+        (r.kind != 0).then_some(r)
+    }
+
+    /// The robot's next unread report: from its current process's entry,
+    /// or else a hello on another entry (a new process of this robot id),
+    /// which makes that entry the current one. Call it until it returns
+    /// `None`: one event or count can stand for writes to two entries (a
+    /// process that wrote and died, then its successor's hello).
+    fn take(&mut self) -> Option<Report> {
+        if let Some(r) = self.take_entry(self.current) {
+            return Some(r);
+        }
+        // Unread hellos on other entries: of processes that may since have
+        // died. The live one wins (one process per id holds the id's lock),
+        // else the last found.
+        let current = self.current;
+        let mut hello: Option<(usize, Report)> = None;
+        for k in (0..self.entries.len()).filter(|&k| k != current) {
+            if let Some(r) = self.take_entry(k) {
+                if r.report_kind() == Some(ReportKind::Hello)
+                    && !hello.is_some_and(|(_, h)| process_alive(h.pid) && !process_alive(r.pid))
+                {
+                    hello = Some((k, r));
+                }
+            }
+        }
+        let (k, r) = hello?;
+        self.current = k;
+        Some(r)
+    }
+}
+
+/// The coordinator's iceoryx2 ports of one run.
+pub struct Iceoryx2Coordinator {
+    run: RunId,
+    snap_pub: Publisher<ipc::Service, [RobotSlot], SnapshotHeader>,
+    tick: Notifier<ipc::Service>,
+    done: Listener<ipc::Service>,
+    reports: Vec<ReportEntry>,
+    announce: Publisher<ipc::Service, [u8], AnnounceHeader>,
+    /// The futex page (`WakeMode::Futex`).
+    wake: Option<WakePage>,
+    /// The page's report count last read this tick.
+    done_seen: u32,
+    /// Per robot slot: the page's report count last read.
+    reports_seen: Vec<u64>,
+    _node: Node<ipc::Service>,
+}
+
+/// What [`Iceoryx2Coordinator::prepare`] found of earlier runs of this id.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Leftovers {
+    /// Dead nodes cleaned up through iceoryx2.
+    pub dead_nodes: usize,
+    /// Files removed (only when nothing of the run was alive).
+    pub files: usize,
+}
+
+impl Iceoryx2Coordinator {
+    /// Refuses a run id in use by a live coordinator (robots waiting for
+    /// one are expected) and cleans what a crashed run of the same id
+    /// left: through iceoryx2 for dead nodes, file by file only when
+    /// nothing is alive.
+    pub fn prepare(run: &RunId) -> Result<Leftovers, E> {
+        let alive = live_nodes(run);
+        if alive.iter().any(|n| n == "coordinator") {
+            return Err(E::InUse(run.to_string()));
+        }
+        let dead_nodes = ipc_types::remove_dead_nodes(run);
+        let files = if alive.is_empty() {
+            remove_run_leftovers(run).unwrap_or(0)
+        } else {
+            0
+        };
+        Ok(Leftovers { dead_nodes, files })
+    }
+
+    /// Creates the run's services for `capacity` robots and announces
+    /// the run (last, so a robot that sees it finds every other service).
+    pub fn open(
+        run: &RunId,
+        capacity: usize,
+        wake: WakeMode,
+        announcement: &Announcement,
+    ) -> Result<Iceoryx2Coordinator, E> {
+        let node = node_builder(run)
+            .name(&NodeName::new("coordinator").map_err(E::ipc("node name"))?)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(E::ipc("create coordinator node"))?;
+        // Slack for robots that rejoin while their dead incarnation is not yet cleaned up.
+        let nodes = 2 * capacity + 4;
+        let snap_pub = open_snapshot(&node, nodes, capacity)?;
+        let (tick, done) = open_events(&node, nodes, capacity)?;
+        let reports = (0..capacity as u32)
+            .map(|id| ReportEntry::open(&node, id))
+            .collect::<Result<Vec<_>, _>>()?;
+        let wake_page = open_wake_page(run, capacity, wake)?;
+        let announce = announce(&node, nodes, announcement)?;
+        Ok(Iceoryx2Coordinator {
+            run: run.clone(),
+            snap_pub,
+            tick,
+            done,
+            reports,
+            announce,
+            wake: wake_page,
+            done_seen: 0,
+            reports_seen: vec![0; capacity],
+            _node: node,
+        })
+    }
+
+    /// Pushes the ids whose report count moved on the futex page, and
+    /// those of any events (hellos, and every report with events).
+    fn collect(&mut self, pending: &[bool], ids: &mut Vec<usize>) {
+        if let Some(w) = &self.wake {
+            self.done_seen = w.done();
+            for (id, p) in pending.iter().enumerate() {
+                if *p {
+                    let sent = w.reports_sent(id);
+                    if sent != self.reports_seen[id] {
+                        self.reports_seen[id] = sent;
+                        ids.push(id);
+                    }
+                }
+            }
+        }
+        let _ = self.done.try_wait(|e| ids.push(e.id.as_value()));
+    }
+}
+
+fn open_snapshot(
+    node: &Node<ipc::Service>,
+    nodes: usize,
+    capacity: usize,
+) -> Result<Publisher<ipc::Service, [RobotSlot], SnapshotHeader>, E> {
+    node.service_builder(&snapshot_service())
+        .publish_subscribe::<[RobotSlot]>()
+        .user_header::<SnapshotHeader>()
+        .max_publishers(1)
+        .max_subscribers(nodes)
+        .max_nodes(nodes)
+        .history_size(0)
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .create()
+        .map_err(E::ipc("create snapshot service"))?
+        .publisher_builder()
+        .initial_max_slice_len(capacity)
+        .create()
+        .map_err(E::ipc("snapshot publisher"))
+}
+
+fn open_events(
+    node: &Node<ipc::Service>,
+    nodes: usize,
+    capacity: usize,
+) -> Result<(Notifier<ipc::Service>, Listener<ipc::Service>), E> {
+    let tick = node
+        .service_builder(&tick_event())
+        .event()
+        .max_notifiers(1)
+        .max_listeners(nodes)
+        .max_nodes(nodes)
+        .create()
+        .map_err(E::ipc("create tick event"))?
+        .notifier_builder()
+        .create()
+        .map_err(E::ipc("tick notifier"))?;
+    let done = node
+        .service_builder(&done_event())
+        .event()
+        .max_notifiers(nodes)
+        .max_listeners(1)
+        .max_nodes(nodes)
+        .event_id_max_value(capacity)
+        .create()
+        .map_err(E::ipc("create done event"))?
+        .listener_builder()
+        .create()
+        .map_err(E::ipc("done listener"))?;
+    Ok((tick, done))
+}
+
+fn open_wake_page(run: &RunId, capacity: usize, wake: WakeMode) -> Result<Option<WakePage>, E> {
+    // A page left by a SIGKILLed coordinator of this run id goes first: the
+    // page belongs to the coordinator alone, and the live-coordinator check
+    // has passed (robots waiting for this run may keep its other files).
+    let _ = std::fs::remove_file(ipc_types::wake::wake_path(run));
+    match wake {
+        WakeMode::Futex => {
+            let page = WakePage::create(run, capacity).map_err(|e| E::Ipc {
+                what: "create the futex wake page",
+                detail: e.to_string(),
+            })?;
+            // A spawned robot's SIGCHLD ends the wait for reports at once.
+            page.enable_nudge();
+            Ok(Some(page))
+        }
+        WakeMode::Events => Ok(None),
+    }
+}
+
+fn announce(
+    node: &Node<ipc::Service>,
+    nodes: usize,
+    a: &Announcement,
+) -> Result<Publisher<ipc::Service, [u8], AnnounceHeader>, E> {
+    let text = a.scenario.as_bytes();
+    let publisher = node
+        .service_builder(&announce_service())
+        .publish_subscribe::<[u8]>()
+        .user_header::<AnnounceHeader>()
+        .max_publishers(1)
+        .max_subscribers(nodes)
+        .max_nodes(nodes)
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        // Open, not only create: robots of this run id started before this
+        // coordinator may hold the announce service a SIGKILLed predecessor
+        // left (its dead node was cleaned up above, so it is free to use).
+        .open_or_create()
+        .map_err(E::ipc("create announce service"))?
+        .publisher_builder()
+        .initial_max_slice_len(text.len())
+        .create()
+        .map_err(E::ipc("announce publisher"))?;
+    let mut sample = publisher
+        .loan_slice_uninit(text.len())
+        .map_err(E::ipc("loan announce"))?;
+    *sample.user_header_mut() = AnnounceHeader {
+        protocol_version: PROTOCOL_VERSION,
+        coordinator_pid: a.coordinator_pid,
+        wake: a.wake,
+        _reserved: 0,
+        scenario_hash: a.scenario_hash,
+        len: text.len() as u64,
+    };
+    let sample = sample.write_from_slice(text);
+    sample.send().map_err(E::ipc("send announce"))?;
+    Ok(publisher)
+}
+
+impl CoordinatorLink for Iceoryx2Coordinator {
+    fn refresh(&mut self) {
+        // History (the announcement) reaches a new subscriber only when
+        // the publisher updates its connections.
+        let _ = self.announce.update_connections();
+    }
+
+    fn prepare_ticks(&mut self) {
+        // The first send/notify sets up the connection to every robot,
+        // which is costly at large N.
+        let _ = self.snap_pub.update_connections();
+        let _ = self.tick.update_connections();
+    }
+
+    fn begin_tick(&mut self, members: u32) {
+        self.done_seen = 0;
+        if let Some(w) = &self.wake {
+            w.begin_tick(members);
+        }
+    }
+
+    fn publish(&mut self, snap: &SnapshotOut<'_>) -> Result<(), E> {
+        let sample = self
+            .snap_pub
+            .loan_slice_uninit(snap.robots.len())
+            .map_err(E::ipc("loan snapshot"))?;
+        let mut sample = sample;
+        *sample.user_header_mut() = snap.header();
+        let sample = sample.write_from_fn(|i| snap.slot(i));
+        sample.send().map_err(E::ipc("send snapshot"))?;
+        Ok(())
+    }
+
+    fn wake(&mut self) -> Result<Option<usize>, E> {
+        match &self.wake {
+            Some(w) => {
+                w.broadcast();
+                Ok(None)
+            }
+            None => self.tick.notify().map(Some).map_err(E::ipc("notify tick")),
+        }
+    }
+
+    fn wait_control(&mut self, timeout: Duration, ids: &mut Vec<usize>) {
+        let _ = self.done.timed_wait(|e| ids.push(e.id.as_value()), timeout);
+    }
+
+    fn wait_reports(&mut self, pending: &[bool], timeout: Duration, ids: &mut Vec<usize>) -> bool {
+        let Some(w) = &self.wake else {
+            let _ = self.done.timed_wait(|e| ids.push(e.id.as_value()), timeout);
+            return false;
+        };
+        // Sleep until the last robot's report (or the timeout), then read
+        // from the robots whose report count moved. A whole wait without
+        // any report: some member is silent (a tick that is merely slow
+        // keeps moving the count).
+        let mut ran_out = false;
+        if w.done() == self.done_seen {
+            ran_out = w.wait_done(self.done_seen, timeout) == self.done_seen;
+        }
+        self.collect(pending, ids);
+        ran_out
+    }
+
+    fn poll_reports(&mut self, pending: &[bool], ids: &mut Vec<usize>) {
+        self.collect(pending, ids);
+    }
+
+    fn take_report(&mut self, id: usize) -> Option<Report> {
+        self.reports.get_mut(id)?.take()
+    }
+
+    fn one_report_per_signal(&self) -> bool {
+        // With the futex page a hello always comes with its own event; an
+        // iceoryx2 event merges a step's and a hello's notifications.
+        self.wake.is_some()
+    }
+
+    fn lower_expected(&mut self, n: u32) {
+        if let Some(w) = &self.wake {
+            w.lower_expected(n);
+        }
+    }
+
+    fn dead_robots(&self) -> Vec<u32> {
+        let mut out = Vec::new();
+        let _ = Node::<ipc::Service>::list(&run_config(&self.run), |s| {
+            if let NodeState::Dead(v) = &s {
+                if let Some(id) = v.details().as_ref().and_then(|d| {
+                    d.name()
+                        .as_str()
+                        .strip_prefix("robot-")
+                        .and_then(|x| x.parse().ok())
+                }) {
+                    out.push(id);
+                }
+            }
+            CallbackProgression::Continue
+        });
+        out
+    }
+
+    fn process_gone(&self, _id: usize, pid: u32) -> bool {
+        // Robots on this host: a vanished (or zombie) process is dead now.
+        pid != 0 && !process_alive(pid)
+    }
+
+    fn clean_dead(&mut self) -> usize {
+        ipc_types::remove_dead_nodes(&self.run)
+    }
+
+    fn close(self, grace: Duration) {
+        let end = Instant::now() + grace;
+        while live_nodes(&self.run).len() > 1 && Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let run = self.run.clone();
+        drop(self);
+        // Everything of the run goes at once: no per-dead-node cleanup
+        // first (iceoryx2's visits every service per node: at N = 2048
+        // with 591 dead robots it ran for minutes).
+        if let Err(e) = remove_run_leftovers(&run) {
+            tracing::warn!(error = %e, "could not remove the run's leftovers");
+        }
+    }
+}

@@ -1,0 +1,8 @@
+//! The iceoryx2 transport: zero-copy shared memory on one host, with the
+//! futex page as the default wake-up.
+
+mod coordinator;
+mod robot;
+
+pub use coordinator::{Iceoryx2Coordinator, Leftovers};
+pub use robot::{clean_up_if_last, coordinator_alive, Iceoryx2Robot, RobotNode};

@@ -1,0 +1,427 @@
+//! A robot's end of the iceoryx2 transport: the node and the id lock, the
+//! announcement, then the snapshot subscriber, the wake-up and the report
+//! entry.
+
+use crate::codec::WireSnapshot;
+use crate::transport::{Announcement, RobotLink, TickWait, TransportError};
+use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::writer::{EntryHandleMut, EntryHandleMutError, Writer, WriterCreateError};
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+use ipc_types::common::process_alive;
+use ipc_types::wake::{WakeMode, WakePage, Woken};
+use ipc_types::{
+    announce_service, done_event, done_event_id, node_builder, report_service, run_config,
+    snapshot_service, tick_event, AnnounceHeader, Report, ReportKind, RobotSlot, RunId,
+    SnapshotHeader, PROTOCOL_VERSION, REPORT_ENTRIES,
+};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use TransportError as E;
+
+/// A robot process's node in a run, before it has its ports.
+pub struct RobotNode {
+    run: RunId,
+    id: u32,
+    node: Node<ipc::Service>,
+    _id_lock: IdLock,
+}
+
+/// A growing pause (2 ms to 50 ms) between polls: thousands of robots
+/// polling at 100 Hz while the rest start would starve the coordinator.
+struct Backoff(Duration);
+
+impl Backoff {
+    fn new() -> Backoff {
+        Backoff(Duration::from_millis(2))
+    }
+
+    fn pause(&mut self, node: &Node<ipc::Service>) -> Result<(), E> {
+        if node.wait(self.0).is_err() {
+            return Err(E::Terminated);
+        }
+        self.0 = (self.0 * 2).min(Duration::from_millis(50));
+        Ok(())
+    }
+}
+
+impl RobotNode {
+    /// Creates robot `id`'s node in `run`, refusing an id another live
+    /// process holds.
+    pub fn create(run: &RunId, id: u32) -> Result<RobotNode, E> {
+        let node = node_builder(run)
+            .name(&NodeName::new(&format!("robot-{id}")).map_err(E::ipc("node name"))?)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(E::ipc("create node"))?;
+        // Another live process with this robot id: refuse rather than
+        // corrupt its reports. An flock on a per-id file is O(1) (listing
+        // every node made start-up O(N^2)) and dies with its process.
+        let id_lock = IdLock::acquire(run, id)?;
+        // The first wait installs iceoryx2's SIGINT/SIGTERM capture.
+        if node.wait(Duration::ZERO).is_err() {
+            return Err(E::Terminated);
+        }
+        Ok(RobotNode {
+            run: run.clone(),
+            id,
+            node,
+            _id_lock: id_lock,
+        })
+    }
+
+    /// Waits until `deadline` for the coordinator's announcement.
+    pub fn announcement(&self, deadline: Instant, timeout_s: f64) -> Result<Announcement, E> {
+        let no_coordinator = || E::NoCoordinator {
+            run: self.run.to_string(),
+            secs: timeout_s,
+        };
+        let mut backoff = Backoff::new();
+        let service = loop {
+            match self
+                .node
+                .service_builder(&announce_service())
+                .publish_subscribe::<[u8]>()
+                .user_header::<AnnounceHeader>()
+                .open()
+            {
+                Ok(s) => break s,
+                Err(e @ PublishSubscribeOpenError::IncompatibleTypes) => {
+                    return Err(E::Mismatch(format!(
+                        "the coordinator's wire types differ from this robot-agent's ({e:?}): use binaries of the same version (protocol {PROTOCOL_VERSION})"
+                    )));
+                }
+                Err(e) if Instant::now() < deadline => {
+                    tracing::trace!(error = ?e, "announce service not open yet");
+                    backoff.pause(&self.node)?;
+                }
+                Err(e) => {
+                    tracing::debug!(error = ?e, "announce service did not open");
+                    return Err(no_coordinator());
+                }
+            }
+        };
+        let sub = service
+            .subscriber_builder()
+            .create()
+            .map_err(E::ipc("announce subscriber"))?;
+        let mut backoff = Backoff::new();
+        loop {
+            if let Some(sample) = sub.receive().map_err(E::ipc("announce receive"))? {
+                let h = *sample.user_header();
+                if h.protocol_version != PROTOCOL_VERSION {
+                    return Err(E::Mismatch(format!(
+                        "the coordinator speaks protocol {}, this robot-agent speaks {PROTOCOL_VERSION}: use binaries of the same version",
+                        h.protocol_version
+                    )));
+                }
+                return Ok(Announcement {
+                    scenario: String::from_utf8_lossy(sample.payload()).into_owned(),
+                    scenario_hash: h.scenario_hash,
+                    coordinator_pid: h.coordinator_pid,
+                    wake: h.wake,
+                });
+            }
+            if Instant::now() >= deadline {
+                return Err(no_coordinator());
+            }
+            backoff.pause(&self.node)?;
+        }
+    }
+
+    /// Opens the run's ports for a scenario of `capacity` robots, as
+    /// announced; waits until `deadline` for a dead predecessor's writer.
+    pub fn open(
+        self,
+        announced: &Announcement,
+        capacity: usize,
+        deadline: Instant,
+    ) -> Result<Iceoryx2Robot, E> {
+        let node = &self.node;
+        let snap_sub = node
+            .service_builder(&snapshot_service())
+            .publish_subscribe::<[RobotSlot]>()
+            .user_header::<SnapshotHeader>()
+            .open()
+            .map_err(E::ipc("open snapshot service"))?
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .map_err(E::ipc("snapshot subscriber"))?;
+        let ticks = self.tick_source(announced.wake, capacity)?;
+        // Read before the hello: the first broadcast comes after it.
+        let seen_seq = match &ticks {
+            TickSource::Futex(w) => w.seq(),
+            TickSource::Events(_) => 0,
+        };
+        let done = node
+            .service_builder(&done_event())
+            .event()
+            .open()
+            .map_err(E::ipc("open done event"))?
+            .notifier_builder()
+            .create()
+            .map_err(E::ipc("done notifier"))?;
+        let (writer, entry) = self.report_entry(deadline)?;
+        Ok(Iceoryx2Robot {
+            coordinator_pid: announced.coordinator_pid,
+            snap_sub,
+            ticks,
+            seen_seq,
+            done,
+            entry,
+            _writer: writer,
+            node: self,
+        })
+    }
+
+    /// Ticks are announced by the futex page (one broadcast per tick) or,
+    /// the fallback, by iceoryx2 events (one datagram per robot).
+    fn tick_source(&self, wake: u32, capacity: usize) -> Result<TickSource, E> {
+        let mode = WakeMode::from_u32(wake).ok_or_else(|| {
+            E::Mismatch(format!(
+                "the coordinator announced wake mode {wake}, which this robot-agent does not know: use binaries of the same version"
+            ))
+        })?;
+        match mode {
+            WakeMode::Futex => {
+                let page = WakePage::open(&self.run).map_err(|e| E::Ipc {
+                    what: "open the futex wake page",
+                    detail: e.to_string(),
+                })?;
+                if page.capacity() != capacity {
+                    return Err(E::Mismatch(format!(
+                        "the wake page {} has {} robot slots, the announced scenario {capacity}",
+                        page.path().display(),
+                        page.capacity(),
+                    )));
+                }
+                Ok(TickSource::Futex(page))
+            }
+            WakeMode::Events => {
+                let listener = self
+                    .node
+                    .service_builder(&tick_event())
+                    .event()
+                    .open()
+                    .map_err(E::ipc("open tick event"))?
+                    .listener_builder()
+                    .create()
+                    .map_err(E::ipc("tick listener"))?;
+                Ok(TickSource::Events(Box::new(listener)))
+            }
+        }
+    }
+
+    /// This robot's report entry: the first free entry of its blackboard
+    /// (an entry stays taken after its writer crashed), overwritten with
+    /// every report (the coordinator reads the newest once per tick).
+    #[allow(clippy::type_complexity)]
+    fn report_entry(
+        &self,
+        deadline: Instant,
+    ) -> Result<
+        (
+            Writer<ipc::Service, u32>,
+            EntryHandleMut<ipc::Service, u32, Report>,
+        ),
+        E,
+    > {
+        let board = self
+            .node
+            .service_builder(&report_service(self.id))
+            .blackboard_opener::<u32>()
+            .open()
+            .map_err(E::ipc("open report blackboard"))?;
+        let mut backoff = Backoff::new();
+        let writer = loop {
+            match board.writer_builder().create() {
+                Ok(w) => break w,
+                // The blackboard has one writer. This process holds the
+                // id's lock, so the writer there is a dead incarnation's
+                // whose node nobody has cleaned up yet (a fast restart
+                // from outside).
+                Err(WriterCreateError::ExceedsMaxSupportedWriters) if Instant::now() < deadline => {
+                    let removed = ipc_types::remove_dead_nodes(&self.run);
+                    tracing::debug!(removed, "report writer taken by a dead incarnation");
+                    backoff.pause(&self.node)?;
+                }
+                Err(e) => return Err(E::ipc("report writer")(e)),
+            }
+        };
+        for k in 0..REPORT_ENTRIES {
+            match writer.entry::<Report>(&k) {
+                Ok(e) => return Ok((writer, e)),
+                Err(EntryHandleMutError::HandleAlreadyExists) => continue,
+                Err(e) => return Err(E::ipc("report entry")(e)),
+            }
+        }
+        Err(E::Ipc {
+            what: "report entry",
+            detail: format!(
+                "every one of the {REPORT_ENTRIES} report entries of {} is held by an earlier process of robot {} that crashed (iceoryx2 0.10 does not free a crashed writer's entry): one robot id runs as at most {REPORT_ENTRIES} processes in one run (so it rejoins after at most {} crashes); start a new run",
+                report_service(self.id),
+                self.id,
+                REPORT_ENTRIES - 1
+            ),
+        })
+    }
+}
+
+/// How this robot learns that a new snapshot is out.
+enum TickSource {
+    /// The run's futex page.
+    Futex(WakePage),
+    /// An iceoryx2 event listener (the fallback).
+    Events(Box<Listener<ipc::Service>>),
+}
+
+/// A robot's open iceoryx2 ports.
+pub struct Iceoryx2Robot {
+    coordinator_pid: u32,
+    snap_sub: Subscriber<ipc::Service, [RobotSlot], SnapshotHeader>,
+    ticks: TickSource,
+    seen_seq: u32,
+    done: Notifier<ipc::Service>,
+    entry: EntryHandleMut<ipc::Service, u32, Report>,
+    _writer: Writer<ipc::Service, u32>,
+    node: RobotNode,
+}
+
+impl RobotLink for Iceoryx2Robot {
+    fn send(&mut self, r: &Report) -> Result<(), E> {
+        self.entry.update_with_copy(*r);
+        match (&self.ticks, r.report_kind()) {
+            // Step reports are counted on the futex page; hellos and byes
+            // (rare, outside the tick's collection) stay iceoryx2 events.
+            (TickSource::Futex(w), Some(ReportKind::Step)) => w.report_done(r.robot as usize),
+            _ => {
+                self.done
+                    .notify_with_custom_event_id(done_event_id(r.robot))
+                    .map_err(E::ipc("notify done"))?;
+            }
+        }
+        Ok(())
+    }
+
+    fn wait_tick(&mut self, timeout: Duration) -> Result<TickWait, E> {
+        match &self.ticks {
+            TickSource::Futex(w) => Ok(match w.wait_tick(self.seen_seq, timeout) {
+                Woken::Tick(s) => {
+                    self.seen_seq = s;
+                    TickWait::Tick
+                }
+                Woken::TimedOut => TickWait::Idle,
+                Woken::Interrupted => TickWait::Interrupted,
+            }),
+            TickSource::Events(l) => match l.timed_wait(|_| {}, timeout) {
+                Err(ListenerWaitError::InterruptSignal) => Ok(TickWait::Interrupted),
+                Err(e) => Err(E::ipc("wait for tick")(e)),
+                Ok(_) => Ok(TickWait::Tick),
+            },
+        }
+    }
+
+    #[inline]
+    fn latest<R>(&mut self, f: impl FnOnce(WireSnapshot<'_>) -> R) -> Result<Option<R>, E> {
+        // The subscriber's buffer holds one sample (safe overflow keeps
+        // the newest), so one receive gets the latest snapshot.
+        let Some(sample) = self
+            .snap_sub
+            .receive()
+            .map_err(E::ipc("receive snapshot"))?
+        else {
+            return Ok(None);
+        };
+        Ok(Some(f(WireSnapshot {
+            header: sample.user_header(),
+            slots: sample.payload(),
+        })))
+    }
+
+    fn terminated(&self) -> bool {
+        self.node.node.wait(Duration::ZERO).is_err()
+    }
+
+    fn coordinator_alive(&self) -> bool {
+        process_alive(self.coordinator_pid) || coordinator_alive(&self.node.run)
+    }
+}
+
+/// An exclusive lock on `<run root>/robot-<id>.lock`, held for the
+/// process's life; the file is removed when the lock is dropped.
+struct IdLock {
+    path: PathBuf,
+    _file: std::fs::File,
+}
+
+impl IdLock {
+    fn acquire(run: &RunId, id: u32) -> Result<IdLock, E> {
+        use std::os::fd::AsRawFd;
+        let dir = ipc_types::run_root_path(run);
+        std::fs::create_dir_all(&dir).map_err(|e| E::Ipc {
+            what: "create the run root",
+            detail: format!("{}: {e}", dir.display()),
+        })?;
+        let path = dir.join(format!("robot-{id}.lock"));
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| E::Ipc {
+                what: "open the id lock",
+                detail: format!("{}: {e}", path.display()),
+            })?;
+        // SAFETY: flock on a descriptor this function owns.
+        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            return Err(E::Duplicate(id));
+        }
+        Ok(IdLock { path, _file: file })
+    }
+}
+
+impl Drop for IdLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Whether a live node named `coordinator` exists in the run.
+pub fn coordinator_alive(run: &RunId) -> bool {
+    let mut alive = false;
+    let _ = Node::<ipc::Service>::list(&run_config(run), |state| {
+        if let NodeState::Alive(view) = &state {
+            if view
+                .details()
+                .as_ref()
+                .is_some_and(|d| d.name().as_str() == "coordinator")
+            {
+                alive = true;
+                return CallbackProgression::Stop;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    alive
+}
+
+/// Removes what the run left in shared memory if no process of it is
+/// alive any more (a robot that fails may be the run's last process).
+pub fn clean_up_if_last(run: &RunId) {
+    let mut alive = false;
+    let _ = Node::<ipc::Service>::list(&run_config(run), |state| {
+        if matches!(state, NodeState::Alive(_)) {
+            alive = true;
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    if !alive {
+        let _ = ipc_types::remove_run_leftovers(run);
+    }
+}
