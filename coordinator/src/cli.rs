@@ -1,6 +1,8 @@
 //! The command line: parsing, dispatch, and the mapping of errors to exit codes.
 
 use crate::exit;
+pub use crate::failure::{error_chain, Failure};
+pub use crate::progress::Progress;
 use clap::{Parser, Subcommand, ValueEnum};
 use formation::design_map::{self, Range};
 use formation::scenario::{Scenario, ScenarioError};
@@ -52,67 +54,6 @@ pub struct PlotArgs {
     /// Also write OUT_DIR/run.mcap (for Foxglove and Rerun).
     #[arg(long)]
     pub mcap: bool,
-}
-
-/// Progress of a long run on stderr: a line rewritten in place about 4
-/// times a second on a terminal; elsewhere (CI, scripts, pipes) a plain line
-/// every 10 s, so logs stay line-oriented.
-#[derive(Debug)]
-pub struct Progress {
-    quiet: bool,
-    tty: bool,
-    max_ticks: u64,
-    start: std::time::Instant,
-    last: std::time::Instant,
-    drawn: bool,
-}
-
-impl Progress {
-    /// A progress display for a run of at most `max_ticks`.
-    pub fn new(quiet: bool, max_ticks: u64) -> Progress {
-        use std::io::IsTerminal;
-        let now = std::time::Instant::now();
-        Progress {
-            quiet,
-            tty: std::io::stderr().is_terminal(),
-            max_ticks,
-            start: now,
-            last: now,
-            drawn: false,
-        }
-    }
-
-    /// Reports tick `tick`; prints only when its interval has passed.
-    pub fn update(&mut self, tick: u64, members: usize, deviation: f64) {
-        if self.quiet {
-            return;
-        }
-        let every = if self.tty { 0.25 } else { 10.0 };
-        if self.last.elapsed().as_secs_f64() < every {
-            return;
-        }
-        self.last = std::time::Instant::now();
-        let rate = tick as f64 / self.start.elapsed().as_secs_f64().max(1e-9);
-        let line = format!(
-            "tick {tick}/{} ({:.0}%), {rate:.0} ticks/s, {members} members, deviation {deviation:.3} m",
-            self.max_ticks,
-            100.0 * tick as f64 / self.max_ticks.max(1) as f64
-        );
-        if self.tty {
-            eprint!("\r\x1b[2K{line}");
-            self.drawn = true;
-        } else {
-            eprintln!("{line}");
-        }
-    }
-
-    /// Ends the display (clears the terminal line).
-    pub fn finish(&mut self) {
-        if self.drawn {
-            eprint!("\r\x1b[2K");
-            self.drawn = false;
-        }
-    }
 }
 
 /// Renders a run's figures and MCAP log after it ended. A failure is
@@ -287,25 +228,6 @@ pub fn parse_range(s: &str) -> Result<Range, String> {
     }
 }
 
-/// An error with the exit code it maps to.
-#[derive(Debug)]
-pub struct Failure {
-    /// Exit code (see [`crate::exit`]).
-    pub code: i32,
-    /// What went wrong.
-    pub error: anyhow::Error,
-}
-
-impl Failure {
-    /// A failure with a code.
-    pub fn new(code: i32, error: impl Into<anyhow::Error>) -> Self {
-        Failure {
-            code,
-            error: error.into(),
-        }
-    }
-}
-
 fn scenario_failure(e: ScenarioError) -> Failure {
     Failure::new(exit::INVALID_INPUT, e)
 }
@@ -321,7 +243,7 @@ pub fn run(cli: Cli) -> Result<i32, Failure> {
         Command::Simulate(a) => simulate(a),
         Command::Validate { scenario, format } => validate(&scenario, format),
         Command::DesignMap(a) => design_map_cmd(a),
-        Command::Run(a) => crate::runtime::run(a),
+        Command::Run(a) => run_multi_process(a),
         Command::Plot(a) => {
             let files = plots::render_run(&a.out, &plots::PlotOptions { png: a.png })
                 .map_err(plot_failure)?;
@@ -339,9 +261,31 @@ pub fn run(cli: Cli) -> Result<i32, Failure> {
     }
 }
 
+/// `coordinator run`: the multi-process run, then its summary and figures.
+fn run_multi_process(a: crate::runtime::RunArgs) -> Result<i32, Failure> {
+    let cfg = a.config(load_scenario(&a.scenario)?)?;
+    let outcome = crate::runtime::run(&cfg)?;
+    if a.json {
+        println!("{}", outcome.value);
+    } else if !a.quiet {
+        print_summary(&outcome.metrics, &a.out);
+        let rt = &outcome.runtime;
+        println!(
+            "  runtime: run {}, join {:.3} s, tick latency p50 {:.0} us p99 {:.0} us, failures {}",
+            rt.run_id,
+            rt.join_s,
+            rt.tick_latency_us.p50,
+            rt.tick_latency_us.p99,
+            rt.failures.len()
+        );
+    }
+    after_run_outputs(&a.out, !a.no_trace, !a.no_plots);
+    Ok(outcome.exit_code())
+}
+
 fn simulate(a: SimulateArgs) -> Result<i32, Failure> {
     let scenario = load_scenario(&a.scenario)?;
-    let stop = crate::cli::signals::install();
+    let stop = crate::signals::install();
     let opts = OutputOptions {
         trace: !a.no_trace,
         ticks: true,
@@ -538,133 +482,6 @@ pub fn main() -> i32 {
         Err(f) => {
             eprintln!("error: {}", error_chain(&f.error));
             f.code
-        }
-    }
-}
-
-/// The error and its causes, `: `-separated, leaving out a cause whose text
-/// the message already holds (the library errors name their source in
-/// their own message: `{:#}` printed "No such file or directory" twice).
-pub fn error_chain(e: &anyhow::Error) -> String {
-    let mut out = e.to_string();
-    for cause in e.chain().skip(1) {
-        let c = cause.to_string();
-        if !out.contains(&c) {
-            out.push_str(": ");
-            out.push_str(&c);
-        }
-    }
-    out
-}
-
-pub mod signals {
-    //! SIGINT/SIGTERM as a flag polled by loops, so a run ends cleanly and
-    //! still writes what it recorded.
-
-    use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
-
-    static SIGNAL: AtomicI32 = AtomicI32::new(0);
-    static CHILD_EXITED: AtomicBool = AtomicBool::new(false);
-
-    extern "C" fn on_signal(sig: libc::c_int) {
-        SIGNAL.store(sig, Ordering::SeqCst);
-    }
-
-    extern "C" fn on_child(_: libc::c_int) {
-        CHILD_EXITED.store(true, Ordering::SeqCst);
-        ipc_types::wake::nudge_waiting_coordinator();
-    }
-
-    static WATCHING: AtomicBool = AtomicBool::new(false);
-
-    /// Notes every SIGCHLD (a spawned robot exited) for
-    /// [`Stop::child_exited`] and nudges the futex wait
-    /// ([`ipc_types::wake::nudge_waiting_coordinator`]).
-    ///
-    /// SIGCHLD stays blocked except inside [`children_unblocked`], around
-    /// the waits for reports: a handler interrupts whatever syscall it
-    /// lands in, and iceoryx2 0.10 treats an interrupted sleep while it
-    /// opens a connection as a failure (a run could end with exit 5 when a
-    /// robot died while another connected). So a killed robot is seen at
-    /// once while the coordinator waits for reports, and otherwise at its
-    /// next wait. Children start with an empty signal mask (std resets it).
-    pub fn watch_children() {
-        // SAFETY: the handler stores into an atomic and makes one
-        // FUTEX_WAKE syscall, both async-signal-safe; the sigaction and
-        // sigset structs are zeroed, then filled by libc.
-        unsafe {
-            let mut sa: libc::sigaction = std::mem::zeroed();
-            sa.sa_sigaction = on_child as *const () as libc::sighandler_t;
-            sa.sa_flags = libc::SA_NOCLDSTOP;
-            libc::sigemptyset(&mut sa.sa_mask);
-            libc::sigaction(libc::SIGCHLD, &sa, std::ptr::null_mut());
-            let mut set: libc::sigset_t = std::mem::zeroed();
-            libc::sigemptyset(&mut set);
-            libc::sigaddset(&mut set, libc::SIGCHLD);
-            libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
-        }
-        WATCHING.store(true, Ordering::SeqCst);
-    }
-
-    /// Runs `f` (a wait) with SIGCHLD unblocked if [`watch_children`] is on.
-    pub fn children_unblocked<R>(f: impl FnOnce() -> R) -> R {
-        if !WATCHING.load(Ordering::SeqCst) {
-            return f();
-        }
-        // SAFETY: a zeroed sigset filled by libc; pthread_sigmask on the
-        // calling (only) thread.
-        let mut set: libc::sigset_t = unsafe { std::mem::zeroed() };
-        unsafe {
-            libc::sigemptyset(&mut set);
-            libc::sigaddset(&mut set, libc::SIGCHLD);
-            libc::pthread_sigmask(libc::SIG_UNBLOCK, &set, std::ptr::null_mut());
-        }
-        let r = f();
-        // SAFETY: as above.
-        unsafe { libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut()) };
-        r
-    }
-
-    /// A handle on the received signal.
-    #[derive(Debug, Clone, Copy)]
-    pub struct Stop;
-
-    /// Installs the handlers (idempotent).
-    pub fn install() -> Stop {
-        // SAFETY: the handler only stores into an atomic, which is async-signal-safe.
-        unsafe {
-            libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-            libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-        }
-        Stop
-    }
-
-    impl Stop {
-        /// Whether SIGINT or SIGTERM arrived.
-        pub fn requested(&self) -> bool {
-            SIGNAL.load(Ordering::SeqCst) != 0
-        }
-        /// Whether a SIGCHLD came since the last call (see
-        /// [`watch_children`]).
-        pub fn child_exited(&self) -> bool {
-            CHILD_EXITED.swap(false, Ordering::SeqCst)
-        }
-        /// Whether a SIGCHLD came that [`Stop::child_exited`] has not
-        /// taken yet (a wait about to start would miss its interruption).
-        pub fn child_exit_pending(&self) -> bool {
-            CHILD_EXITED.load(Ordering::SeqCst)
-        }
-        /// The signal number received, 0 if none.
-        pub fn signal(&self) -> i32 {
-            SIGNAL.load(Ordering::SeqCst)
-        }
-        /// The exit code for the signal received (0 if none).
-        pub fn exit_code(&self) -> i32 {
-            match self.signal() {
-                0 => crate::exit::OK,
-                libc::SIGTERM => crate::exit::INTERRUPTED_SIGTERM,
-                _ => crate::exit::INTERRUPTED_SIGINT,
-            }
         }
     }
 }

@@ -1,7 +1,22 @@
 //! The coordinator: plans the virtual agent, runs the lock-step tick loop
-//! over iceoryx2, and is the user's command-line entry point (`simulate`,
-//! `validate`, `design-map`, `run`).
+//! over a transport (iceoryx2 on one host), and is the user's command-line
+//! entry point (`simulate`, `validate`, `design-map`, `run`, `plot`).
+//!
+//! Where things live:
+//! * [`cli`]: parsing and dispatch; [`failure`]: errors with exit codes;
+//! * [`runtime`]: `coordinator run`'s configuration and entry point;
+//! * [`session`]: one multi-process run (join, ticks, collection, end);
+//! * [`admission`]: the checks every report passes (pure);
+//! * [`supervisor`]: the robot processes a run spawned;
+//! * [`run_metrics`]: the runtime figures in `metrics.json`.
 
+pub mod admission;
 pub mod cli;
 pub mod exit;
+pub mod failure;
+pub mod progress;
+pub mod run_metrics;
 pub mod runtime;
+pub mod session;
+pub mod signals;
+pub mod supervisor;

@@ -56,14 +56,9 @@ pub enum AgentError {
     /// Protocol or scenario mismatch.
     #[error("{0}")]
     Mismatch(String),
-    /// No coordinator announced the run in time.
-    #[error("no coordinator announced run {run} within {secs} s (is `coordinator run --run-id {run}` running?)")]
-    NoCoordinator {
-        /// The run id.
-        run: String,
-        /// The timeout.
-        secs: f64,
-    },
+    /// No coordinator announced the run in time (the transport's words).
+    #[error("{0}")]
+    NoCoordinator(String),
     /// iceoryx2 failure.
     #[error("shared memory: {0}")]
     Ipc(String),
@@ -87,7 +82,7 @@ impl AgentError {
         match self {
             AgentError::InvalidInput(_) => exit::INVALID_INPUT,
             AgentError::Mismatch(_) => exit::MISMATCH,
-            AgentError::NoCoordinator { .. } => exit::NO_COORDINATOR,
+            AgentError::NoCoordinator(_) => exit::NO_COORDINATOR,
             AgentError::Ipc(_) => exit::IPC,
             AgentError::CoordinatorLost(_) => exit::COORDINATOR_LOST,
             AgentError::Removed(_) => exit::REMOVED,
@@ -101,7 +96,7 @@ impl From<TransportError> for AgentError {
     fn from(e: TransportError) -> AgentError {
         match e {
             TransportError::Mismatch(m) => AgentError::Mismatch(m),
-            TransportError::NoCoordinator { run, secs } => AgentError::NoCoordinator { run, secs },
+            e @ TransportError::NoCoordinator { .. } => AgentError::NoCoordinator(e.to_string()),
             TransportError::Terminated => AgentError::Terminated,
             TransportError::Duplicate(id) => AgentError::Duplicate(id),
             e @ (TransportError::Ipc { .. } | TransportError::InUse(_)) => {

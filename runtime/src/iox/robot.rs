@@ -294,14 +294,17 @@ pub struct Iceoryx2Robot {
 
 impl RobotLink for Iceoryx2Robot {
     fn send(&mut self, r: &Report) -> Result<(), E> {
+        // Counted and notified under this process's own id, whatever the
+        // report claims: the coordinator reads this robot's channel.
+        let id = self.node.id;
         self.entry.update_with_copy(*r);
         match (&self.ticks, r.report_kind()) {
             // Step reports are counted on the futex page; hellos and byes
             // (rare, outside the tick's collection) stay iceoryx2 events.
-            (TickSource::Futex(w), Some(ReportKind::Step)) => w.report_done(r.robot as usize),
+            (TickSource::Futex(w), Some(ReportKind::Step)) => w.report_done(id as usize),
             _ => {
                 self.done
-                    .notify_with_custom_event_id(done_event_id(r.robot))
+                    .notify_with_custom_event_id(done_event_id(id))
                     .map_err(E::ipc("notify done"))?;
             }
         }

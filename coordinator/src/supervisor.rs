@@ -1,0 +1,121 @@
+//! The robot processes a run started (`coordinator run --spawn`): start,
+//! start again, kill, notice exits, and reap at the end.
+
+use crate::exit;
+use crate::failure::Failure;
+use ipc_types::RunId;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The robot processes a run spawned (`--spawn`), by id.
+pub struct Supervisor {
+    children: BTreeMap<u32, Child>,
+    codes: BTreeMap<String, Option<i32>>,
+    bin: PathBuf,
+    run: RunId,
+}
+
+impl Supervisor {
+    /// No robots yet; [`Supervisor::spawn_one`] starts them.
+    pub fn new(bin: &Path, run: &RunId) -> Supervisor {
+        Supervisor {
+            children: BTreeMap::new(),
+            codes: BTreeMap::new(),
+            bin: bin.to_owned(),
+            run: run.clone(),
+        }
+    }
+
+    /// Starts (or starts again) the robot-agent of `id`.
+    pub fn spawn_one(&mut self, id: u32) -> Result<(), Failure> {
+        let child = Command::new(&self.bin)
+            .args(["--run-id", self.run.as_str(), "--id", &id.to_string()])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .spawn()
+            .map_err(|e| {
+                Failure::new(
+                    exit::INVALID_INPUT,
+                    anyhow::anyhow!(
+                        "cannot start {}: {e} (give --robot-bin)",
+                        self.bin.display()
+                    ),
+                )
+            })?;
+        if let Some(mut old) = self.children.insert(id, child) {
+            // A killed incarnation not reaped yet: reap it now (it is dead
+            // or dying) so that it does not stay a zombie.
+            let _ = old.kill();
+            let code = old.wait().ok().and_then(|s| s.code());
+            tracing::debug!(robot = id, ?code, "reaped the previous incarnation");
+        }
+        Ok(())
+    }
+
+    /// Sends SIGKILL to robot `id`.
+    pub fn kill(&mut self, id: u32) {
+        if let Some(c) = self.children.get_mut(&id) {
+            let _ = c.kill();
+        }
+    }
+
+    /// `Some(exit code)` if robot `id` has exited (reaping it).
+    pub fn exited(&mut self, id: u32) -> Option<Option<i32>> {
+        let status = self.children.get_mut(&id)?.try_wait().ok().flatten()?;
+        self.children.remove(&id);
+        self.codes.insert(id.to_string(), status.code());
+        Some(status.code())
+    }
+
+    /// Robots that have already exited, with their exit codes.
+    pub fn any_exited(&mut self) -> Vec<(u32, Option<i32>)> {
+        self.children
+            .iter_mut()
+            .filter_map(|(id, c)| c.try_wait().ok().flatten().map(|s| (*id, s.code())))
+            .collect()
+    }
+
+    /// Waits for every child up to `timeout`, then kills the rest.
+    pub fn reap(mut self, timeout: Duration) -> BTreeMap<String, Option<i32>> {
+        let end = Instant::now() + timeout;
+        let term_at = Instant::now() + timeout.min(Duration::from_secs(3));
+        let mut termed = false;
+        let mut codes = std::mem::take(&mut self.codes);
+        while !self.children.is_empty() {
+            let done: Vec<u32> = self
+                .children
+                .iter_mut()
+                .filter_map(|(id, c)| c.try_wait().ok().flatten().map(|s| (*id, s)))
+                .map(|(id, s)| {
+                    codes.insert(id.to_string(), s.code());
+                    id
+                })
+                .collect();
+            for id in done {
+                self.children.remove(&id);
+            }
+            if !termed && Instant::now() >= term_at {
+                // Robots that did not see a stop snapshot (e.g. a failed
+                // join): SIGTERM, which they handle (exit 8), before SIGKILL.
+                termed = true;
+                for c in self.children.values() {
+                    // SAFETY: kill(2) on the pid of our own unreaped child.
+                    unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
+                }
+            }
+            if Instant::now() >= end {
+                for (id, mut c) in std::mem::take(&mut self.children) {
+                    tracing::warn!(robot = id, "robot did not exit in time; killing it");
+                    let _ = c.kill();
+                    let s = c.wait().ok();
+                    codes.insert(id.to_string(), s.and_then(|s| s.code()));
+                }
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        codes
+    }
+}
