@@ -10,7 +10,9 @@ use std::time::Instant;
 pub struct RuntimeMetrics {
     /// The run id.
     pub run_id: String,
-    /// How robots were woken for each tick (`futex` or `events`).
+    /// The transport (`iceoryx2` or `zenoh`).
+    pub transport: &'static str,
+    /// How robots were woken for each tick (`futex` or `events`; iceoryx2 only).
     pub wake: Option<Wake>,
     /// Robot processes the coordinator started (`--spawn`), else 0.
     pub spawned: usize,

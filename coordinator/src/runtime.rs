@@ -18,9 +18,11 @@ use formation::faults::FaultPlan;
 use formation::metrics::{Metrics, Recorder};
 use formation::sim::{stop_reason, OutputDir, OutputOptions, StopReason};
 use formation::{AgentState, Model, Scenario};
+use ipc_types::common::TransportKind;
 use ipc_types::wake::WakeMode;
 use ipc_types::RunId;
 use runtime::iox::Iceoryx2Coordinator;
+use runtime::zn::ZenohCoordinator;
 use runtime::{Announcement, CoordinatorLink};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -77,6 +79,63 @@ pub struct RunArgs {
     /// (one datagram per robot; the fallback).
     #[arg(long, value_enum, default_value_t = Wake::Futex)]
     pub wake: Wake,
+    /// How the robots are reached: `iceoryx2` (shared memory, every robot
+    /// on this host) or `zenoh` (TCP; robots on any host connect to `--listen`).
+    #[arg(long, value_enum, default_value_t = TransportKind::Iceoryx2)]
+    pub transport: TransportKind,
+    /// With `--transport zenoh`: the endpoint this coordinator's Zenoh
+    /// router listens on (`tcp/0.0.0.0:PORT` for robots on other hosts).
+    #[arg(long, default_value = runtime::zn::DEFAULT_ENDPOINT, value_name = "tcp/ADDR:PORT")]
+    pub listen: String,
+    /// With `--transport zenoh`: a Zenoh configuration file for anything
+    /// else (TLS, access control); the flags above are applied on top.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+/// How a run reaches its robots.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Transport {
+    /// iceoryx2 shared memory on this host.
+    Iceoryx2,
+    /// Zenoh over TCP: a router on `listen`.
+    Zenoh {
+        /// The endpoint listened on.
+        listen: String,
+        /// A Zenoh configuration file.
+        config: Option<PathBuf>,
+    },
+}
+
+impl Transport {
+    /// Its name in `metrics.json`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Transport::Iceoryx2 => "iceoryx2",
+            Transport::Zenoh { .. } => "zenoh",
+        }
+    }
+
+    /// The arguments a spawned robot-agent needs to reach this coordinator.
+    pub fn robot_args(&self) -> Vec<String> {
+        match self {
+            Transport::Iceoryx2 => Vec::new(),
+            Transport::Zenoh { listen, config } => {
+                // A router listening on every interface is reached on loopback.
+                let connect = listen.replace("/0.0.0.0:", "/127.0.0.1:");
+                let mut args = vec![
+                    "--transport".into(),
+                    "zenoh".into(),
+                    "--connect".into(),
+                    connect,
+                ];
+                if let Some(c) = config {
+                    args.extend(["--zenoh-config".into(), c.display().to_string()]);
+                }
+                args
+            }
+        }
+    }
 }
 
 /// The `--wake` choices.
@@ -121,8 +180,10 @@ pub struct RunConfig {
     pub plan: FaultPlan,
     /// A file to write the run id into once the services are up.
     pub ready_file: Option<PathBuf>,
-    /// How robots are woken.
+    /// How robots are woken (iceoryx2).
     pub wake: Wake,
+    /// How robots are reached.
+    pub transport: Transport,
     /// No progress line.
     pub quiet: bool,
 }
@@ -160,6 +221,13 @@ impl RunArgs {
             plan,
             ready_file: self.ready_file.clone(),
             wake: self.wake,
+            transport: match self.transport {
+                TransportKind::Iceoryx2 => Transport::Iceoryx2,
+                TransportKind::Zenoh => Transport::Zenoh {
+                    listen: self.listen.clone(),
+                    config: self.zenoh_config.clone(),
+                },
+            },
             quiet: self.quiet || self.json,
         })
     }
@@ -246,6 +314,23 @@ fn open_iceoryx2(cfg: &RunConfig) -> Result<Iceoryx2Coordinator, Failure> {
     Iceoryx2Coordinator::open(&cfg.run, capacity, cfg.wake.mode(), &announcement).map_err(ipc)
 }
 
+/// Opens the Zenoh transport of `cfg`'s run: a router on `listen`.
+fn open_zenoh(
+    cfg: &RunConfig,
+    listen: &str,
+    config: Option<&std::path::Path>,
+) -> Result<ZenohCoordinator, Failure> {
+    let announcement = Announcement {
+        scenario: cfg.scenario.canonical_json(),
+        scenario_hash: cfg.scenario.hash(),
+        coordinator_pid: std::process::id(),
+        wake: cfg.wake.mode() as u32,
+    };
+    let capacity = cfg.scenario.robots.count;
+    ZenohCoordinator::open(&cfg.run, capacity, listen, config, &announcement)
+        .map_err(|e| Failure::new(exit::IPC, e))
+}
+
 /// Writes `--ready-file` (the run id), once the run's services are up.
 fn write_ready_file(cfg: &RunConfig) -> Result<(), Failure> {
     let Some(p) = &cfg.ready_file else {
@@ -262,7 +347,7 @@ fn write_ready_file(cfg: &RunConfig) -> Result<(), Failure> {
 /// `coordinator run`: the whole multi-process run of `cfg`.
 pub fn run(cfg: &RunConfig) -> Result<RunOutcome, Failure> {
     let (model, init) = cfg.scenario.compile().map_err(invalid)?;
-    let mut dir = OutputDir::create(
+    let dir = OutputDir::create(
         &cfg.out,
         &cfg.scenario,
         OutputOptions {
@@ -271,7 +356,7 @@ pub fn run(cfg: &RunConfig) -> Result<RunOutcome, Failure> {
         },
     )
     .map_err(|e| Failure::new(exit::OUTPUT, e))?;
-    let stop = signals::install();
+    signals::install();
     if cfg.robot_bin.is_some() {
         signals::watch_children();
     }
@@ -280,49 +365,43 @@ pub fn run(cfg: &RunConfig) -> Result<RunOutcome, Failure> {
         eprintln!("run id: {}", cfg.run);
     }
     let services_at = Instant::now();
-    let link = open_iceoryx2(cfg)?;
-    let mut session = Session::new(cfg, link, &model, &init.robots, stop);
+    match &cfg.transport {
+        Transport::Iceoryx2 => {
+            let link = open_iceoryx2(cfg)?;
+            run_over(cfg, link, &model, &init, dir, services_at)
+        }
+        Transport::Zenoh { listen, config } => {
+            let link = open_zenoh(cfg, listen, config.as_deref())?;
+            run_over(cfg, link, &model, &init, dir, services_at)
+        }
+    }
+}
+
+/// The run of `cfg` over an open `link`: join, ticks, end, metrics.
+fn run_over<L: CoordinatorLink>(
+    cfg: &RunConfig,
+    link: L,
+    model: &Model,
+    init: &formation::scenario::InitialState,
+    mut dir: OutputDir,
+    services_at: Instant,
+) -> Result<RunOutcome, Failure> {
+    let mut session = Session::new(cfg, link, model, &init.robots, signals::Stop);
     write_ready_file(cfg)?;
     session.join(services_at)?;
-    let mut rec = dir.recorder(&cfg.scenario, &model);
-    let mut planner = AgentPlanner::new(&model, init.route.clone(), cfg.scenario.robots.count);
+    let mut rec = dir.recorder(&cfg.scenario, model);
+    let mut planner = AgentPlanner::new(model, init.route.clone(), cfg.scenario.robots.count);
     let started = Instant::now();
-    let end = tick_loop(&mut session, &model, &mut planner, &mut rec, init.va)?;
+    let end = tick_loop(&mut session, model, &mut planner, &mut rec, init.va)?;
     let wall = started.elapsed().as_secs_f64();
-    let join_s = session.figures.join_s;
-    let mut figures = std::mem::take(&mut session.figures);
+    let figures = std::mem::take(&mut session.figures);
     let codes = session.finish(end.tick, end.va);
     let mut metrics = rec
         .finish(end.reason.as_str(), wall)
         .map_err(|e| Failure::new(exit::OUTPUT, e))?;
     metrics.route = planner.metrics();
     metrics.stall = end.stall;
-    for f in &mut figures.failures {
-        f.reformation_ticks = metrics
-            .membership
-            .iter()
-            .find(|c| c.tick == f.detected_tick + 1)
-            .and_then(|c| c.reformation_ticks);
-    }
-    let runtime = RuntimeMetrics {
-        run_id: cfg.run.to_string(),
-        wake: Some(cfg.wake),
-        spawned: if cfg.robot_bin.is_some() {
-            cfg.scenario.robots.count
-        } else {
-            0
-        },
-        join_s,
-        tick_latency_us: Latency::of(&mut figures.latencies),
-        windowed_ticks_per_second: WindowedRate::of(&figures.tick_starts, RATE_WINDOW),
-        reports: (figures.report_counts.iter().enumerate())
-            .map(|(i, c)| (i.to_string(), *c))
-            .collect(),
-        failures: figures.failures,
-        rejoins: figures.rejoins,
-        notify_shortfalls: figures.shortfalls,
-        robot_exit_codes: codes,
-    };
+    let runtime = runtime_metrics(cfg, figures, codes, &metrics);
     let mut value = serde_json::to_value(&metrics).unwrap_or_default();
     value["runtime"] = serde_json::to_value(&runtime).unwrap_or_default();
     let path = dir
@@ -335,6 +414,43 @@ pub fn run(cfg: &RunConfig) -> Result<RunOutcome, Failure> {
         value,
         reason: end.reason,
     })
+}
+
+/// The runtime's figures of a finished run, with each failure's
+/// re-formation time taken from the formation's metrics.
+fn runtime_metrics(
+    cfg: &RunConfig,
+    mut figures: crate::session::SessionFigures,
+    codes: std::collections::BTreeMap<String, Option<i32>>,
+    metrics: &Metrics,
+) -> RuntimeMetrics {
+    for f in &mut figures.failures {
+        f.reformation_ticks = metrics
+            .membership
+            .iter()
+            .find(|c| c.tick == f.detected_tick + 1)
+            .and_then(|c| c.reformation_ticks);
+    }
+    RuntimeMetrics {
+        run_id: cfg.run.to_string(),
+        transport: cfg.transport.name(),
+        wake: matches!(cfg.transport, Transport::Iceoryx2).then_some(cfg.wake),
+        spawned: if cfg.robot_bin.is_some() {
+            cfg.scenario.robots.count
+        } else {
+            0
+        },
+        join_s: figures.join_s,
+        tick_latency_us: Latency::of(&mut figures.latencies),
+        windowed_ticks_per_second: WindowedRate::of(&figures.tick_starts, RATE_WINDOW),
+        reports: (figures.report_counts.iter().enumerate())
+            .map(|(i, c)| (i.to_string(), *c))
+            .collect(),
+        failures: figures.failures,
+        rejoins: figures.rejoins,
+        notify_shortfalls: figures.shortfalls,
+        robot_exit_codes: codes,
+    }
 }
 
 /// Where the tick loop ended.

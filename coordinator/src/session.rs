@@ -131,7 +131,7 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
             spawned: cfg
                 .robot_bin
                 .as_deref()
-                .map(|bin| Supervisor::new(bin, &cfg.run)),
+                .map(|bin| Supervisor::new(bin, &cfg.run, cfg.transport.robot_args())),
             stop,
             admission: Admission::new(hash, model, capacity),
             hash,

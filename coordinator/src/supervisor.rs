@@ -15,16 +15,19 @@ pub struct Supervisor {
     codes: BTreeMap<String, Option<i32>>,
     bin: PathBuf,
     run: RunId,
+    /// Arguments every robot gets after its run id and id (the transport's).
+    extra: Vec<String>,
 }
 
 impl Supervisor {
     /// No robots yet; [`Supervisor::spawn_one`] starts them.
-    pub fn new(bin: &Path, run: &RunId) -> Supervisor {
+    pub fn new(bin: &Path, run: &RunId, extra: Vec<String>) -> Supervisor {
         Supervisor {
             children: BTreeMap::new(),
             codes: BTreeMap::new(),
             bin: bin.to_owned(),
             run: run.clone(),
+            extra,
         }
     }
 
@@ -32,6 +35,7 @@ impl Supervisor {
     pub fn spawn_one(&mut self, id: u32) -> Result<(), Failure> {
         let child = Command::new(&self.bin)
             .args(["--run-id", self.run.as_str(), "--id", &id.to_string()])
+            .args(&self.extra)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .spawn()

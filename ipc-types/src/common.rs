@@ -34,11 +34,18 @@ pub fn parse_args<P: clap::Parser>() -> Result<P, i32> {
     })
 }
 
-/// Logs to stderr, filtered by `RUST_LOG` (default `default_level`), in
-/// colour only on a terminal (and never with `NO_COLOR` set).
+/// Logs to stderr, filtered by `RUST_LOG` (default `default_level`, with
+/// Zenoh's own crates at `warn`: their session notices are not the run's),
+/// in colour only on a terminal (and never with `NO_COLOR` set).
 pub fn init_tracing(default_level: &str) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_level));
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        let quiet = ["zenoh", "zenoh_transport", "zenoh_link_tcp", "zenoh_config"];
+        let mut directives = default_level.to_string();
+        for krate in quiet {
+            directives.push_str(&format!(",{krate}=warn"));
+        }
+        tracing_subscriber::EnvFilter::new(directives)
+    });
     let colour = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none();
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
@@ -88,4 +95,14 @@ mod tests {
     fn hex_is_lower_case_pairs() {
         assert_eq!(hex(&[0, 15, 255]), "000fff");
     }
+}
+
+/// The transports both binaries speak (`--transport`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum TransportKind {
+    /// iceoryx2 shared memory: every process on one host (the default).
+    #[default]
+    Iceoryx2,
+    /// Zenoh over TCP: robots on hosts of their own.
+    Zenoh,
 }

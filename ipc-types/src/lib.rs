@@ -7,12 +7,15 @@
 //! * [`run`]: [`RunId`] and the per-run iceoryx2 [`Config`](iceoryx2::config::Config)
 //!   ([`run_config`]) that isolates concurrent runs on one host, plus leftover cleanup.
 //!
+//! * [`bytes`]: the same types as explicit little-endian messages, for
+//!   transports that leave the host.
 //! * [`exit`]: the process exit codes of both binaries, in one table.
 //! * [`wake`]: the futex tick broadcast, the one piece below iceoryx2's API
 //!   (iceoryx2 events remain the fallback).
 //!
 //! See `notes/iceoryx2-api.md` for the verified iceoryx2 0.10 API usage.
 
+pub mod bytes;
 pub mod common;
 pub mod exit;
 pub mod names;

@@ -10,8 +10,10 @@
 use clap::Parser;
 use formation::dynamics::Step;
 use formation::{Model, Scenario};
+use ipc_types::common::TransportKind;
 use ipc_types::{ReportKind, RunId, SlotStatus, SnapshotKind};
 use runtime::iox::{Iceoryx2Robot, RobotNode};
+use runtime::zn::{ZenohRobot, ZenohRobotNode};
 use runtime::{
     Announcement, Identity, Neighbours, RobotLink, TickWait, TransportError, WireSnapshot,
 };
@@ -40,6 +42,17 @@ pub struct Args {
     /// How long to wait for the coordinator to announce the run (s).
     #[arg(long, default_value_t = 120.0, value_parser = positive_seconds)]
     pub join_timeout_s: f64,
+    /// How the robot reaches the coordinator: `iceoryx2` (shared memory on
+    /// this host) or `zenoh` (TCP, to a coordinator on any host).
+    #[arg(long, value_enum, default_value_t = TransportKind::Iceoryx2)]
+    pub transport: TransportKind,
+    /// With `--transport zenoh`: the coordinator's endpoint.
+    #[arg(long, default_value = runtime::zn::DEFAULT_ENDPOINT, value_name = "tcp/ADDR:PORT")]
+    pub connect: String,
+    /// With `--transport zenoh`: a Zenoh configuration file for anything
+    /// else (TLS, access control); the flags above are applied on top.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
     /// How long without a tick before checking whether the coordinator is alive (ms).
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(10..=600_000))]
     pub coordinator_timeout_ms: u64,
@@ -165,47 +178,54 @@ pub fn run(args: &Args) -> Result<Summary, AgentError> {
 pub fn run_with(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
     let run = RunId::parse(&args.run_id)
         .map_err(|e| AgentError::InvalidInput(format!("--run-id {}: {e}", args.run_id)))?;
-    let result = join(args, &run).and_then(|mut robot| robot.run(hook));
-    // After a normal end the coordinator cleans up; after a failure this
-    // robot may be the run's last process.
-    if result.is_err() {
-        runtime::iox::clean_up_if_last(&run);
+    match args.transport {
+        TransportKind::Iceoryx2 => {
+            let result = join_iceoryx2(args, &run).and_then(|mut robot| robot.run(hook));
+            // After a normal end the coordinator cleans up; after a
+            // failure this robot may be the run's last process.
+            if result.is_err() {
+                runtime::iox::clean_up_if_last(&run);
+            }
+            result
+        }
+        TransportKind::Zenoh => join_zenoh(args, &run).and_then(|mut robot| robot.run(hook)),
     }
-    result
 }
 
-/// The handshake: the node, the announcement and its checks, the ports,
-/// and the hello.
-fn join(args: &Args, run: &RunId) -> Result<Robot<Iceoryx2Robot>, AgentError> {
-    let expected = match &args.scenario {
-        Some(p) => Some(
-            Scenario::load(p)
-                .map_err(|e| AgentError::InvalidInput(e.to_string()))?
-                .hash(),
-        ),
-        None => None,
+/// The scenario hash `--scenario` expects, if given.
+fn expected_hash(args: &Args) -> Result<Option<[u8; 32]>, AgentError> {
+    let Some(p) = &args.scenario else {
+        return Ok(None);
     };
+    let sc = Scenario::load(p).map_err(|e| AgentError::InvalidInput(e.to_string()))?;
+    Ok(Some(sc.hash()))
+}
+
+/// The handshake over iceoryx2: the node and the id lock, the
+/// announcement and its checks, the ports, and the hello.
+fn join_iceoryx2(args: &Args, run: &RunId) -> Result<Robot<Iceoryx2Robot>, AgentError> {
+    let expected = expected_hash(args)?;
     let node = RobotNode::create(run, args.id)?;
     let deadline = Instant::now() + Duration::from_secs_f64(args.join_timeout_s);
     let announced = node.announcement(deadline, args.join_timeout_s)?;
     let (scenario, model) = check_announcement(args, &announced, expected)?;
     let link = node.open(&announced, scenario.robots.count, deadline)?;
-    let me = Identity {
-        id: args.id,
-        pid: std::process::id(),
-        incarnation: Identity::fresh_incarnation(),
-        hash: announced.scenario_hash,
-    };
-    let mut robot = Robot {
-        link,
-        me,
-        model,
-        run: run.clone(),
-        coordinator_timeout: Duration::from_millis(args.coordinator_timeout_ms),
-    };
-    robot.link.send(&me.report(ReportKind::Hello, 0, None))?;
-    tracing::info!(robot = me.id, run = %run, "joined");
-    Ok(robot)
+    let incarnation = Identity::fresh_incarnation();
+    Robot::start(link, args, run, &announced, model, incarnation)
+}
+
+/// The handshake over Zenoh: the client session, the announcement and
+/// its checks, the declarations, and the hello.
+fn join_zenoh(args: &Args, run: &RunId) -> Result<Robot<ZenohRobot>, AgentError> {
+    let expected = expected_hash(args)?;
+    let deadline = Instant::now() + Duration::from_secs_f64(args.join_timeout_s);
+    let (connect, file) = (&args.connect, args.zenoh_config.as_deref());
+    let node = ZenohRobotNode::connect(run, args.id, connect, file, deadline, args.join_timeout_s)?;
+    let announced = node.announcement(deadline, args.join_timeout_s)?;
+    let (_, model) = check_announcement(args, &announced, expected)?;
+    let incarnation = Identity::fresh_incarnation();
+    let link = node.open(incarnation, deadline)?;
+    Robot::start(link, args, run, &announced, model, incarnation)
 }
 
 /// The announced scenario, checked against its hash, the expected
@@ -269,6 +289,32 @@ enum Turn {
 }
 
 impl<L: RobotLink> Robot<L> {
+    /// A joined robot on `link`, once its hello is sent.
+    fn start(
+        mut link: L,
+        args: &Args,
+        run: &RunId,
+        announced: &Announcement,
+        model: Model,
+        incarnation: u64,
+    ) -> Result<Robot<L>, AgentError> {
+        let me = Identity {
+            id: args.id,
+            pid: std::process::id(),
+            incarnation,
+            hash: announced.scenario_hash,
+        };
+        link.send(&me.report(ReportKind::Hello, 0, None))?;
+        tracing::info!(robot = me.id, run = %run, "joined");
+        Ok(Robot {
+            link,
+            me,
+            model,
+            run: run.clone(),
+            coordinator_timeout: Duration::from_millis(args.coordinator_timeout_ms),
+        })
+    }
+
     /// The tick loop: wait, read the newest snapshot, step, report.
     fn run(&mut self, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
         let cycle = self.coordinator_timeout.min(Duration::from_millis(100));

@@ -5,11 +5,13 @@
 //!   reports), written once;
 //! * [`transport`]: the seam, [`transport::CoordinatorLink`] and
 //!   [`transport::RobotLink`], over which the tick protocol runs;
-//! * [`iox`]: the iceoryx2 implementation of both ends.
+//! * [`iox`]: the iceoryx2 implementation of both ends (one host);
+//! * [`zn`]: the Zenoh implementation of both ends (several hosts, TCP).
 
 pub mod codec;
 pub mod iox;
 pub mod transport;
+pub mod zn;
 
 pub use codec::{report_state, GridOrder, Identity, Neighbours, SnapshotOut, WireSnapshot};
 pub use transport::{Announcement, CoordinatorLink, RobotLink, TickWait, TransportError};

@@ -1,0 +1,168 @@
+//! End-to-end over the Zenoh transport (`--transport zenoh`): the same
+//! protocol as over iceoryx2, so the same digests, and failures seen
+//! through the robots' liveliness tokens. Each test listens on a port of
+//! its own on loopback.
+
+use e2e_tests::*;
+use std::net::TcpListener;
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+const T: Duration = Duration::from_secs(180);
+
+/// A TCP port free on loopback now.
+fn free_port() -> u16 {
+    let l = TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
+    l.local_addr().expect("its address").port()
+}
+
+fn endpoint() -> String {
+    format!("tcp/127.0.0.1:{}", free_port())
+}
+
+fn zenoh_run(scenario: &std::path::Path, out: &std::path::Path, listen: &str) -> Command {
+    let mut c = Command::new(bin("coordinator"));
+    c.arg("run")
+        .arg(scenario)
+        .arg("--out")
+        .arg(out)
+        .args(["--transport", "zenoh", "--listen", listen])
+        .args(["--run-id", run_id("zn").as_str(), "--no-plots"]);
+    c
+}
+
+fn simulate(scenario: &std::path::Path, faults: &[&str]) -> serde_json::Value {
+    let out = temp_dir("zref");
+    let mut c = Command::new(bin("coordinator"));
+    c.arg("simulate")
+        .arg(scenario)
+        .arg("--out")
+        .arg(&out)
+        .arg("--no-trace")
+        .args(faults);
+    run(&mut c, T).expect_code(0);
+    metrics(&out)
+}
+
+#[test]
+fn narrow_passage_over_zenoh_matches_simulate_bit_for_bit() {
+    let sc = scenario("narrow_passage.toml");
+    let out = temp_dir("zn-np");
+    run(zenoh_run(&sc, &out, &endpoint()).arg("--spawn"), T).expect_code(0);
+    let m = metrics(&out);
+    assert_eq!(m["trace_digest"], simulate(&sc, &[])["trace_digest"]);
+    assert_eq!(m["reached_goal"], true);
+    assert_eq!(m["runtime"]["transport"], "zenoh");
+    for (id, code) in m["runtime"]["robot_exit_codes"].as_object().unwrap() {
+        assert_eq!(code, 0, "robot {id} exit code");
+    }
+}
+
+#[test]
+fn kill_and_restart_over_zenoh_match_the_reference() {
+    let sc = scenario("self_organize_5.toml");
+    let faults = ["--kill", "1@300", "--restart", "1@600"];
+    let out = temp_dir("zn-kr");
+    run(
+        zenoh_run(&sc, &out, &endpoint())
+            .arg("--spawn")
+            .args(faults),
+        T,
+    )
+    .expect_code(0);
+    let m = metrics(&out);
+    assert_eq!(m["trace_digest"], simulate(&sc, &faults)["trace_digest"]);
+    let rt = &m["runtime"];
+    assert_eq!(rt["failures"][0]["robot"], 1, "{rt:#}");
+    assert_eq!(rt["failures"][0]["detected_tick"], 300, "{rt:#}");
+    assert_eq!(rt["rejoins"][0]["tick"], 600, "{rt:#}");
+}
+
+/// Waits until the run in `out` has ticked for a while (1.5 s after the
+/// coordinator wrote its scenario).
+fn wait_running(out: &std::path::Path) {
+    let t = Instant::now();
+    while !out.join("scenario.json").is_file() {
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "the run did not start"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+}
+
+fn robot(run: &str, id: u32, connect: &str) -> Child {
+    start(
+        Command::new(bin("robot-agent"))
+            .args(["--run-id", run, "--id", &id.to_string()])
+            .args(["--transport", "zenoh", "--connect", connect]),
+    )
+}
+
+/// Robots started on their own (as on other hosts): a `kill -9` of one
+/// closes its link, its token goes, and the coordinator removes it long
+/// before the tick deadline; the survivors carry on to the end.
+#[test]
+fn a_killed_remote_robot_is_seen_through_its_token() {
+    let sc = long_scenario("self_organize_5.toml", 15_000);
+    let out = temp_dir("zn-kill");
+    let listen = endpoint();
+    let rid = run_id("znk");
+    let mut c = Command::new(bin("coordinator"));
+    c.arg("run")
+        .arg(&sc)
+        .arg("--out")
+        .arg(&out)
+        .args(["--transport", "zenoh", "--listen", &listen])
+        .args([
+            "--run-id",
+            rid.as_str(),
+            "--no-plots",
+            "--deadline-ms",
+            "10000",
+        ]);
+    let coord = start(&mut c);
+    let mut robots: Vec<Child> = (0..5).map(|i| robot(rid.as_str(), i, &listen)).collect();
+    // Let the run get going, then kill robot 2 without warning.
+    wait_running(&out);
+    let _ = robots[2].kill();
+    let _ = robots[2].wait();
+    finish(coord, "coordinator".into(), T).expect_code(0);
+    for (i, r) in robots.into_iter().enumerate().filter(|(i, _)| *i != 2) {
+        finish(r, format!("robot {i}"), Duration::from_secs(30)).expect_code(0);
+    }
+    let m = metrics(&out);
+    let f = &m["runtime"]["failures"][0];
+    assert_eq!(f["robot"], 2, "{f}");
+    assert_eq!(f["cause"], "process died", "{f}");
+    // Seen through the token, not the 10 s deadline.
+    assert!(f["detect_ms"].as_f64().unwrap() < 5000.0, "{f}");
+    assert_eq!(m["membership"].as_array().map(|a| a.len() >= 2), Some(true));
+}
+
+/// A coordinator that dies leaves robots that brake and exit 6.
+#[test]
+fn robots_stop_when_the_zenoh_coordinator_dies() {
+    let sc = long_scenario("self_organize_5.toml", 100_000);
+    let out = temp_dir("zn-cd");
+    let listen = endpoint();
+    let rid = run_id("zncd");
+    let mut c = Command::new(bin("coordinator"));
+    c.arg("run")
+        .arg(&sc)
+        .arg("--out")
+        .arg(&out)
+        .args(["--transport", "zenoh", "--listen", &listen])
+        .args(["--run-id", rid.as_str(), "--no-plots", "--quiet"]);
+    let mut coord = start(&mut c);
+    let robots: Vec<Child> = (0..5).map(|i| robot(rid.as_str(), i, &listen)).collect();
+    wait_running(&out);
+    let _ = coord.kill();
+    let _ = coord.wait();
+    for (i, r) in robots.into_iter().enumerate() {
+        let ran = finish(r, format!("robot {i}"), Duration::from_secs(30));
+        ran.expect_code(6);
+        assert!(ran.stderr.contains("braking"), "{ran}");
+    }
+}
