@@ -30,7 +30,7 @@
 #      kill changes the trajectory, so this is not the digest-checked run.
 # A row counts only when the runtime exited 0 and its trace digest equals the
 # reference's, the fault run exited 0 and reported the kill, and neither run
-# left shared-memory files (/dev/shm/fpf_RUNID.*) behind; anything else is
+# left shared-memory files (/dev/shm/fpf<uid>_RUNID.*) behind; anything else is
 # reported as failed with the reason, never skipped. Every command has a
 # timeout (default 60 s + 0.3 s per robot).
 # --deadline-ms is passed to `coordinator run` (its per-tick report deadline;
@@ -176,13 +176,16 @@ def remove_leftovers(rid):
     import glob
     import shutil
     n = 0
-    for f in glob.glob(f"/dev/shm/fpf_{rid}.*"):
+    # Per user, as ipc-types/src/run.rs names them: fpf<uid>_<run>. and /dev/shm/fpf-<uid>/<run>/.
+    for f in glob.glob(f"/dev/shm/fpf{os.geteuid()}_{rid}.*"):
         try:
+            if os.lstat(f).st_uid != os.geteuid():
+                continue  # another user's file is never ours to remove
             os.unlink(f)
             n += 1
         except OSError:
             pass
-    shutil.rmtree(f"/dev/shm/fpf-root/{rid}", ignore_errors=True)
+    shutil.rmtree(f"/dev/shm/fpf-{os.geteuid()}/{rid}", ignore_errors=True)
     return n
 
 
@@ -216,7 +219,7 @@ def fd_count(pid):
 
 def shm_files(rid):
     import glob
-    return glob.glob(f"/dev/shm/fpf_{rid}.*")
+    return glob.glob(f"/dev/shm/fpf{os.geteuid()}_{rid}.*")
 
 
 def machine_info():

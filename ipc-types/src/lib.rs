@@ -4,8 +4,10 @@
 //!   [`Report`], [`AnnounceHeader`]), their enums and [`PROTOCOL_VERSION`].
 //! * [`names`]: iceoryx2 service names (`fpf/announce`, `fpf/snapshot`, `fpf/tick`,
 //!   `fpf/done`, `fpf/report/<id>`).
-//! * [`run`]: [`RunId`] and the per-run iceoryx2 [`Config`](iceoryx2::config::Config)
-//!   ([`run_config`]) that isolates concurrent runs on one host, plus leftover cleanup.
+//! * [`run`]: [`RunId`] and the per-user, per-run iceoryx2
+//!   [`Config`](iceoryx2::config::Config) ([`run_config`]) that isolates concurrent runs and
+//!   users on one host, the checks that keep other users' files out ([`prepare_run`]), plus
+//!   leftover cleanup of this user's files.
 //!
 //! * [`exit`]: the process exit codes of both binaries, in one table.
 //! * [`wake`]: the futex tick broadcast, the one piece below iceoryx2's API
@@ -26,8 +28,9 @@ pub use names::{
     REPORT_SERVICE_PREFIX, SNAPSHOT_SERVICE, TICK_EVENT,
 };
 pub use run::{
-    list_run_leftovers, node_builder, remove_dead_nodes, remove_run_leftovers, run_config,
-    run_root_path, shm_prefix, RunId, RunIdError, RUN_ID_MAX_LEN, RUN_ROOT_BASE, SHM_DIR,
+    effective_uid, foreign_entries, global_mgmt_path, list_run_leftovers, max_run_id_len,
+    node_builder, prepare_run, remove_dead_nodes, remove_run_leftovers, run_config, run_root_path,
+    shm_prefix, user_root, RunError, RunId, RunIdError, RUN_ID_MAX_LEN, SHM_DIR, USER_ROOT_PREFIX,
 };
 pub use wire::{
     AnnounceHeader, Report, ReportKind, RobotSlot, SlotStatus, SnapshotHeader, SnapshotKind,

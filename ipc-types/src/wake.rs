@@ -12,11 +12,12 @@
 //! as the fallback (`coordinator run --wake events`).
 //!
 //! # The page
-//! `/dev/shm/fpf_<run>.wake` ([`wake_path`]): it starts with the run's
+//! `/dev/shm/fpf<uid>_<run>.wake` ([`wake_path`]): it starts with the run's
 //! iceoryx2 prefix, so the run's leftover cleanup
 //! ([`crate::run::remove_run_leftovers`]) removes it with everything else.
-//! The coordinator creates it before it announces the run and unlinks it at
-//! the end; a robot maps it after reading the announcement.
+//! The coordinator creates it (`O_EXCL`, `0600`) before it announces the run
+//! and unlinks it at the end; a robot maps it after reading the announcement,
+//! and only if it is this user's file, not open to others, and not a link.
 //!
 //! # Protocol (per tick)
 //! 1. The coordinator calls [`WakePage::begin_tick`] with the member count:
@@ -117,6 +118,15 @@ pub enum WakeError {
     /// The file is not a wake page of this layout.
     #[error("wake page {0}: not a wake page of this version (bad magic or size)")]
     Invalid(PathBuf),
+    /// The file is not this user's private file: another user's, or open to others. It is
+    /// not mapped (a page others can write could stall or spin every robot).
+    #[error("wake page {path}: not this user's ({why}); not used")]
+    NotOurs {
+        /// The page's path.
+        path: PathBuf,
+        /// Owner or mode that disqualified it.
+        why: String,
+    },
 }
 
 /// What [`WakePage::wait_tick`] saw.
@@ -130,9 +140,23 @@ pub enum Woken {
     Interrupted,
 }
 
-/// `/dev/shm/fpf_<run>.wake`.
+/// `/dev/shm/<prefix>wake` (`/dev/shm/fpf<uid>_<run>.wake`).
 pub fn wake_path(run: &RunId) -> PathBuf {
     PathBuf::from(SHM_DIR).join(format!("{}wake", shm_prefix(run)))
+}
+
+/// Removes a page of this run that a SIGKILLed coordinator left, if it is this user's;
+/// whether there was one. Another user's file under the name stays (root may unlink it in
+/// the sticky `/dev/shm`, and must not): [`WakePage::create`] then fails, naming it.
+pub fn remove_stale_page(run: &RunId) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    let path = wake_path(run);
+    match std::fs::symlink_metadata(&path) {
+        Ok(m) if m.uid() == crate::run::effective_uid() && !m.file_type().is_symlink() => {
+            std::fs::remove_file(&path).is_ok()
+        }
+        _ => false,
+    }
 }
 
 /// A mapped wake page.
@@ -202,6 +226,22 @@ impl WakePage {
             // SAFETY: fd is valid and owned here.
             unsafe { libc::close(fd) };
             return Err(io_err(&path, "fstat", e));
+        }
+        let uid = crate::run::effective_uid();
+        let why = if st.st_uid != uid {
+            Some(format!(
+                "owned by uid {}, this process runs as uid {uid}",
+                st.st_uid
+            ))
+        } else if st.st_mode & 0o077 != 0 {
+            Some(format!("mode {:o} is open to others", st.st_mode & 0o7777))
+        } else {
+            None
+        };
+        if let Some(why) = why {
+            // SAFETY: fd is valid and owned here.
+            unsafe { libc::close(fd) };
+            return Err(WakeError::NotOurs { path, why });
         }
         let len = st.st_size as usize;
         if len < std::mem::size_of::<Header>() {
@@ -402,7 +442,10 @@ fn open(path: &std::path::Path, flags: libc::c_int) -> Result<libc::c_int, WakeE
     let c = CString::new(path.as_os_str().as_encoded_bytes())
         .map_err(|_| WakeError::Invalid(path.to_path_buf()))?;
     // SAFETY: c is a valid NUL-terminated path.
-    let fd = unsafe { libc::open(c.as_ptr(), flags | libc::O_CLOEXEC, 0o600 as libc::c_uint) };
+    // O_NOFOLLOW: a link planted under the page's name is not followed to a file the link's
+    // maker could not write themselves.
+    let flags = flags | libc::O_CLOEXEC | libc::O_NOFOLLOW;
+    let fd = unsafe { libc::open(c.as_ptr(), flags, 0o600 as libc::c_uint) };
     if fd < 0 {
         return Err(io_err(path, "open", io::Error::last_os_error()));
     }
@@ -527,10 +570,45 @@ mod tests {
 
     #[test]
     fn a_foreign_file_is_refused() {
+        use std::os::unix::fs::PermissionsExt;
         let r = run("b");
         std::fs::write(wake_path(&r), vec![0u8; 4096]).expect("write");
+        std::fs::set_permissions(wake_path(&r), std::fs::Permissions::from_mode(0o600))
+            .expect("chmod");
         assert!(matches!(WakePage::open(&r), Err(WakeError::Invalid(_))));
         std::fs::remove_file(wake_path(&r)).expect("rm");
+    }
+
+    /// A page open to others, another user's page, or a link under the page's name is not
+    /// mapped, and the link's target is not touched.
+    #[test]
+    fn a_page_that_is_not_this_users_is_neither_used_nor_followed() {
+        use std::os::unix::fs::PermissionsExt;
+        let r = run("f");
+        let p = WakePage::create(&r, 2).expect("create");
+        let path = wake_path(&r);
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o666)).expect("chmod");
+        let e = WakePage::open(&r).expect_err("open to others");
+        assert!(matches!(e, WakeError::NotOurs { .. }), "{e}");
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).expect("chmod");
+        if crate::run::effective_uid() == 0 {
+            std::os::unix::fs::chown(&path, Some(65534), None).expect("chown");
+            let e = WakePage::open(&r).expect_err("another user's");
+            assert!(e.to_string().contains("owned by uid 65534"), "{e}");
+            assert!(!remove_stale_page(&r), "another user's page is not removed");
+            assert!(path.exists());
+        }
+        drop(p);
+        // A link to a file of this user's under the page's name.
+        let target = std::env::temp_dir().join(format!("fpf-wake-target-{}", std::process::id()));
+        std::fs::write(&target, b"precious").expect("target");
+        std::os::unix::fs::symlink(&target, &path).expect("link");
+        assert!(matches!(WakePage::open(&r), Err(WakeError::Io { .. })));
+        assert!(matches!(WakePage::create(&r, 2), Err(WakeError::Io { .. })));
+        assert!(!remove_stale_page(&r), "a link is not a stale page");
+        assert_eq!(std::fs::read(&target).expect("target"), b"precious");
+        std::fs::remove_file(&path).expect("rm link");
+        std::fs::remove_file(&target).expect("rm target");
     }
 
     #[test]

@@ -33,7 +33,10 @@ fn announce_history_reaches_late_joiner() {
         Duration::from_secs(60),
     );
     let run = fresh_run();
-    let node = node_builder(&run).create::<ipc::Service>().unwrap();
+    let node = node_builder(&run)
+        .expect("prepare the run")
+        .create::<ipc::Service>()
+        .unwrap();
     let toml = b"[scenario]\nname = \"line\"\n";
 
     let svc = node
@@ -98,9 +101,18 @@ fn buffer_overflow_borrow_limits_and_max_nodes() {
         Duration::from_secs(60),
     );
     let run = fresh_run();
-    let a = node_builder(&run).create::<ipc::Service>().unwrap();
-    let b = node_builder(&run).create::<ipc::Service>().unwrap();
-    let c = node_builder(&run).create::<ipc::Service>().unwrap();
+    let a = node_builder(&run)
+        .expect("prepare the run")
+        .create::<ipc::Service>()
+        .unwrap();
+    let b = node_builder(&run)
+        .expect("prepare the run")
+        .create::<ipc::Service>()
+        .unwrap();
+    let c = node_builder(&run)
+        .expect("prepare the run")
+        .create::<ipc::Service>()
+        .unwrap();
 
     let svc = a
         .service_builder(&report_service(1))
@@ -175,7 +187,10 @@ fn data_segment_is_sized_for_worst_case() {
         Duration::from_secs(60),
     );
     let run = fresh_run();
-    let node = node_builder(&run).create::<ipc::Service>().unwrap();
+    let node = node_builder(&run)
+        .expect("prepare the run")
+        .create::<ipc::Service>()
+        .unwrap();
     const SUBS: usize = 256;
     const CAP: usize = 256;
     let svc = node
@@ -256,7 +271,10 @@ fn force_remove_service_and_notify_counts() {
     );
     let run = fresh_run();
     let cfg = run_config(&run);
-    let node = node_builder(&run).create::<ipc::Service>().unwrap();
+    let node = node_builder(&run)
+        .expect("prepare the run")
+        .create::<ipc::Service>()
+        .unwrap();
 
     let ev = node
         .service_builder(&tick_event())

@@ -55,6 +55,7 @@ fn child_process() {
     };
     let run = RunId::parse(&run).unwrap();
     let node = node_builder(&run)
+        .expect("prepare the run")
         .name(&NodeName::new(&format!("robot-{CHILD_ROBOT}")).unwrap())
         .create::<ipc::Service>()
         .unwrap();
@@ -158,6 +159,7 @@ fn dead_robot_is_cleaned_up() {
     let run = fresh_run();
     let cfg = run_config(&run);
     let coord = node_builder(&run)
+        .expect("prepare the run")
         .name(&NodeName::new("coordinator").unwrap())
         .create::<ipc::Service>()
         .unwrap();
@@ -383,6 +385,7 @@ fn a_crashed_blackboard_writer_keeps_its_entry_taken() {
     );
     let run = fresh_run();
     let coord = node_builder(&run)
+        .expect("prepare the run")
         .name(&NodeName::new("coordinator").unwrap())
         .create::<ipc::Service>()
         .unwrap();
@@ -408,6 +411,7 @@ fn a_crashed_blackboard_writer_keeps_its_entry_taken() {
 
     // A new writer (the dead one's port is gone after the cleanup) ...
     let robot = node_builder(&run)
+        .expect("prepare the run")
         .name(&NodeName::new(&format!("robot-{CHILD_ROBOT}")).unwrap())
         .create::<ipc::Service>()
         .unwrap();

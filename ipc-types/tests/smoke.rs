@@ -48,6 +48,7 @@ fn snapshot_reports_done_and_cleanup() {
     let cfg = run_config(&run);
 
     let coord = node_builder(&run)
+        .expect("prepare the run")
         .name(&NodeName::new("coordinator").unwrap())
         .create::<ipc::Service>()
         .unwrap();
@@ -55,6 +56,7 @@ fn snapshot_reports_done_and_cleanup() {
         .iter()
         .map(|id| {
             node_builder(&run)
+                .expect("prepare the run")
                 .name(&NodeName::new(&format!("robot-{id}")).unwrap())
                 .create::<ipc::Service>()
                 .unwrap()
@@ -389,8 +391,14 @@ fn runs_are_isolated() {
     let cfg_a = run_config(&run_a);
     let cfg_b = run_config(&run_b);
 
-    let node_a = node_builder(&run_a).create::<ipc::Service>().unwrap();
-    let node_b = node_builder(&run_b).create::<ipc::Service>().unwrap();
+    let node_a = node_builder(&run_a)
+        .expect("prepare the run")
+        .create::<ipc::Service>()
+        .unwrap();
+    let node_b = node_builder(&run_b)
+        .expect("prepare the run")
+        .create::<ipc::Service>()
+        .unwrap();
 
     let svc_a = node_a
         .service_builder(&snapshot_service())

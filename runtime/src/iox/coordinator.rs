@@ -194,6 +194,10 @@ impl Iceoryx2Coordinator {
         announcement: &Announcement,
     ) -> Result<Iceoryx2Coordinator, E> {
         let node = node_builder(run)
+            .map_err(|e| E::Ipc {
+                what: "prepare the run's files",
+                detail: e.to_string(),
+            })?
             .name(&NodeName::new("coordinator").map_err(E::ipc("node name"))?)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
@@ -297,7 +301,7 @@ fn open_wake_page(run: &RunId, capacity: usize, wake: WakeMode) -> Result<Option
     // A page left by a SIGKILLed coordinator of this run id goes first: the
     // page belongs to the coordinator alone, and the live-coordinator check
     // has passed (robots waiting for this run may keep its other files).
-    let _ = std::fs::remove_file(ipc_types::wake::wake_path(run));
+    let _ = ipc_types::wake::remove_stale_page(run);
     match wake {
         WakeMode::Futex => {
             let page = WakePage::create(run, capacity).map_err(|e| E::Ipc {

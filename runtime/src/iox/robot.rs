@@ -54,6 +54,10 @@ impl RobotNode {
     /// process holds.
     pub fn create(run: &RunId, id: u32) -> Result<RobotNode, E> {
         let node = node_builder(run)
+            .map_err(|e| E::Ipc {
+                what: "prepare the run's files",
+                detail: e.to_string(),
+            })?
             .name(&NodeName::new(&format!("robot-{id}")).map_err(E::ipc("node name"))?)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
