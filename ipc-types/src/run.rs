@@ -457,6 +457,8 @@ pub fn prepare_run(run: &RunId) -> Result<(), RunError> {
     if ensure_global_mgmt(run, uid)? {
         let foreign = foreign_entries(run).map_err(io_err("list", Path::new(SHM_DIR)))?;
         if let Some((path, why)) = foreign.into_iter().next() {
+            // A refused run leaves nothing: the segment was this call's.
+            let _ = std::fs::remove_file(global_mgmt_path(run));
             return Err(RunError::NotOurs { path, why });
         }
     }
@@ -737,6 +739,7 @@ mod tests {
             std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o666)).unwrap();
             std::os::unix::fs::chown(&path, Some(65534), Some(65534)).unwrap();
             let err = prepare_run(&run).expect_err("a foreign file must be refused");
+            assert_eq!(list_run_leftovers(&run).unwrap(), Vec::<PathBuf>::new());
             let text = err.to_string();
             assert!(
                 matches!(&err, RunError::NotOurs { path: p, .. } if *p == path),
