@@ -78,8 +78,8 @@ pub const TABLE: &[ExitCode] = &[
     },
     ExitCode {
         code: 5,
-        coordinator: "shared-memory failure, or the run id is in use by a live coordinator",
-        robot: "shared-memory failure, or the robot id is already taken by a live process",
+        coordinator: "shared-memory failure, the run id is in use by a live coordinator, or a file under the run's names is not this user's (the message names it)",
+        robot: "shared-memory failure, the robot id is already taken by a live process, or a file under the run's names is not this user's",
     },
     ExitCode {
         code: 6,
@@ -169,7 +169,8 @@ pub mod coordinator {
         OUTPUT = 3;
         /// Not every robot joined within the join timeout.
         JOIN_TIMEOUT = 4;
-        /// Shared-memory (iceoryx2) failure, or the run id is in use by a live run.
+        /// Shared-memory (iceoryx2) failure, the run id is in use by a live run,
+        /// or a file under the run's names is another user's.
         IPC = 5;
         /// The run stalled: neither the virtual agent nor the lagging robots
         /// made progress, and replanning did not help. The outputs were written.
@@ -195,7 +196,8 @@ pub mod robot {
         MISMATCH = 3;
         /// No coordinator announced the run within the join timeout.
         NO_COORDINATOR = 4;
-        /// iceoryx2 failure, or the id is taken by a live robot.
+        /// iceoryx2 failure, the id is taken by a live robot, or a file under
+        /// the run's names is another user's.
         IPC = 5;
         /// The coordinator was lost mid-run.
         COORDINATOR_LOST = 6;
