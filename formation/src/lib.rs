@@ -29,6 +29,7 @@ pub mod field;
 pub mod issue;
 pub mod metrics;
 pub mod obstacle;
+pub mod output;
 pub mod point;
 pub mod route;
 pub mod safety;

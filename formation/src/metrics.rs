@@ -89,9 +89,16 @@ pub struct FormationMetrics {
     pub final_members: usize,
 }
 
+/// The `stop_reason` of a checkpoint: the run was still going.
+pub const RUNNING: &str = "running";
+
 /// What `metrics.json` holds (the runtime adds its own section next to it).
 #[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct Metrics {
+    /// `false` in a checkpoint written while the run went on (what was
+    /// measured up to it; `stop_reason` is `running`), `true` once the run
+    /// ended and this is its final record.
+    pub complete: bool,
     /// Scenario name.
     pub scenario: String,
     /// Robots at the start.
@@ -127,8 +134,16 @@ pub struct Metrics {
     /// again (side-length CV below [`REFORMED_SIDE_CV`]); `null` without a
     /// change or if it never re-formed.
     pub reformation_ticks: Option<u64>,
-    /// SHA-256 of the trajectory (see the module docs for the order).
+    /// SHA-256 of the trajectory (see the module docs for the order),
+    /// over every tick whether or not its rows were written.
     pub trace_digest: String,
+    /// Rows of `trace.csv` and `ticks.csv` were written for the ticks that
+    /// are multiples of this (1: every tick).
+    pub trace_every: u64,
+    /// With `trace_every` > 1: the digest over the ticks written to
+    /// `trace.csv` only (same byte order), which `plot` checks the file
+    /// against; `null` when every tick was written.
+    pub trace_file_digest: Option<String>,
     /// Wall-clock time of the run (s).
     pub wall_time_s: f64,
     /// Steps per wall-clock second.
@@ -249,6 +264,8 @@ pub struct Recorder {
     rr: BTreeSet<[usize; 2]>,
     ro: BTreeSet<usize>,
     hasher: TraceDigest,
+    file_hasher: Option<TraceDigest>,
+    trace_every: u64,
     trace: Option<Box<dyn Write + Send>>,
     ticks_csv: Option<Box<dyn Write + Send>>,
     io_error: Option<std::io::Error>,
@@ -290,6 +307,8 @@ impl Recorder {
             rr: BTreeSet::new(),
             ro: BTreeSet::new(),
             hasher: TraceDigest::default(),
+            file_hasher: None,
+            trace_every: 1,
             trace,
             ticks_csv,
             io_error: None,
@@ -302,6 +321,7 @@ impl Recorder {
             guided_robots: BTreeSet::new(),
         };
         r.metrics.formation.target_radius = model.design_radius;
+        r.metrics.trace_every = 1;
         r.write_line(true, "tick,id,x,y,vx,vy");
         r.write_line(
             false,
@@ -340,7 +360,12 @@ impl Recorder {
             }
         }
         self.hasher.tick(tick, &va, self.scratch_ids.len());
-        if self.trace.is_some() {
+        let written = tick % self.trace_every == 0;
+        if let (Some(h), true) = (self.file_hasher.as_mut(), written) {
+            h.tick(tick, &va, self.scratch_ids.len());
+        }
+        let to_trace = written && self.trace.is_some();
+        if to_trace {
             self.write_line(
                 true,
                 &format!(
@@ -354,7 +379,10 @@ impl Recorder {
             let id = self.scratch_ids[k];
             let Some(s) = snap.robot(id) else { continue };
             self.hasher.member(id, &s);
-            if self.trace.is_some() {
+            if let (Some(h), true) = (self.file_hasher.as_mut(), written) {
+                h.member(id, &s);
+            }
+            if to_trace {
                 self.write_line(
                     true,
                     &format!(
@@ -382,7 +410,7 @@ impl Recorder {
             min_obstacle_clearance: min_clear,
             deviation,
         };
-        if self.ticks_csv.is_some() {
+        if written && self.ticks_csv.is_some() {
             let line = format!(
                 "{tick},{},{},{},{},{}",
                 tick as f64 * model.dt,
@@ -488,18 +516,24 @@ impl Recorder {
         }
     }
 
+    /// Writes the rows of `trace.csv` and `ticks.csv` only for the ticks
+    /// that are multiples of `every` (at least 1); the digest still covers
+    /// every tick, and `trace_file_digest` covers the rows written.
+    pub fn with_trace_every(mut self, every: u64) -> Self {
+        self.trace_every = every.max(1);
+        self.metrics.trace_every = self.trace_every;
+        self.file_hasher = (self.trace_every > 1).then(TraceDigest::default);
+        self
+    }
+
     /// The metrics so far (without digest and timing).
     pub fn metrics(&self) -> &Metrics {
         &self.metrics
     }
 
-    /// Finishes the run: `ticks` steps taken, why it stopped, its wall time.
-    /// Returns the metrics, or the first I/O error met writing the trace.
-    pub fn finish(
-        mut self,
-        stop_reason: &str,
-        wall_time_s: f64,
-    ) -> Result<Metrics, std::io::Error> {
+    /// Pushes the buffered rows of `trace.csv` and `ticks.csv` to their
+    /// files; returns the first I/O error met writing them so far.
+    pub fn flush(&mut self) -> Result<(), std::io::Error> {
         for w in [self.trace.as_mut(), self.ticks_csv.as_mut()]
             .into_iter()
             .flatten()
@@ -508,25 +542,79 @@ impl Recorder {
                 self.io_error.get_or_insert(e);
             }
         }
-        if let Some(e) = self.io_error {
-            return Err(e);
+        match &self.io_error {
+            Some(e) => Err(std::io::Error::new(e.kind(), e.to_string())),
+            None => Ok(()),
         }
-        let mut m = self.metrics;
+    }
+
+    /// What was measured up to the last recorded tick, as a checkpoint:
+    /// `complete = false`, `stop_reason` [`RUNNING`], the digest of the
+    /// ticks so far and `wall_time_s` of the run so far.
+    pub fn partial_metrics(&self, wall_time_s: f64) -> Metrics {
+        let mut m = self.summarise(
+            RUNNING,
+            wall_time_s,
+            self.hasher.clone(),
+            self.file_hasher.clone(),
+        );
+        m.collisions = self.collisions();
+        m.safety.robots = self.safety_robots.iter().copied().collect();
+        m.safety.guided_robots = self.guided_robots.iter().copied().collect();
+        m.complete = false;
+        m
+    }
+
+    fn collisions(&self) -> Collisions {
+        let rr: Vec<[usize; 2]> = self.rr.iter().copied().collect();
+        let ro: Vec<usize> = self.ro.iter().copied().collect();
+        Collisions {
+            robot_robot: rr.len(),
+            robot_obstacle: ro.len(),
+            robot_robot_pairs: rr,
+            robot_obstacle_robots: ro,
+        }
+    }
+
+    /// The metrics with the tick count, stop reason, digests and timing
+    /// filled in (collisions and safety robots are the caller's).
+    fn summarise(
+        &self,
+        stop_reason: &str,
+        wall_time_s: f64,
+        hasher: TraceDigest,
+        file_hasher: Option<TraceDigest>,
+    ) -> Metrics {
+        let mut m = self.metrics.clone();
         m.ticks = self.last_tick.unwrap_or(0);
         m.stop_reason = stop_reason.to_string();
-        m.collisions.robot_robot_pairs = self.rr.into_iter().collect();
-        m.collisions.robot_robot = m.collisions.robot_robot_pairs.len();
-        m.collisions.robot_obstacle_robots = self.ro.into_iter().collect();
-        m.collisions.robot_obstacle = m.collisions.robot_obstacle_robots.len();
-        m.safety.robots = self.safety_robots.into_iter().collect();
-        m.safety.guided_robots = self.guided_robots.into_iter().collect();
-        m.trace_digest = self.hasher.finish();
+        m.trace_digest = hasher.finish();
+        m.trace_file_digest = file_hasher.map(TraceDigest::finish);
         m.wall_time_s = wall_time_s;
         m.ticks_per_second = if wall_time_s > 0.0 {
             m.ticks as f64 / wall_time_s
         } else {
             0.0
         };
+        m
+    }
+
+    /// Finishes the run: `ticks` steps taken, why it stopped, its wall time.
+    /// Returns the metrics (`complete = true`), or the first I/O error met
+    /// writing the trace.
+    pub fn finish(
+        mut self,
+        stop_reason: &str,
+        wall_time_s: f64,
+    ) -> Result<Metrics, std::io::Error> {
+        self.flush()?;
+        let hasher = std::mem::take(&mut self.hasher);
+        let file_hasher = self.file_hasher.take();
+        let mut m = self.summarise(stop_reason, wall_time_s, hasher, file_hasher);
+        m.collisions = self.collisions();
+        m.safety.robots = self.safety_robots.into_iter().collect();
+        m.safety.guided_robots = self.guided_robots.into_iter().collect();
+        m.complete = true;
         Ok(m)
     }
 }

@@ -6,11 +6,9 @@ use crate::agent::{AgentPlanner, Stall};
 use crate::dynamics::{
     step_robot_detailed, AgentState, Model, NeighbourGrid, SliceSnapshot, Snapshot, Trailed,
 };
-use crate::metrics::{side_cv, Metrics, Recorder};
+use crate::metrics::{side_cv, Metrics};
 use crate::scenario::{Issues, Scenario, Stop};
-use std::fs::File;
-use std::io::BufWriter;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 /// Why a run ended.
@@ -197,109 +195,7 @@ impl Simulation {
     }
 }
 
-/// What to write besides `metrics.json`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct OutputOptions {
-    /// Write `trace.csv` (every state of every tick).
-    pub trace: bool,
-    /// Write `ticks.csv` (per-tick summary).
-    pub ticks: bool,
-}
-
-impl Default for OutputOptions {
-    fn default() -> Self {
-        OutputOptions {
-            trace: true,
-            ticks: true,
-        }
-    }
-}
-
-/// Why a run's outputs could not be written.
-#[derive(Debug, thiserror::Error)]
-pub enum OutputError {
-    /// The output directory or a file in it could not be created or written.
-    #[error("cannot write {path}: {source} (choose a writable --out directory)")]
-    Io {
-        /// The path.
-        path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
-    },
-}
-
-/// An output directory prepared before a run starts (so a run is never lost
-/// to an unwritable directory at its end).
-#[derive(Debug)]
-pub struct OutputDir {
-    /// The directory.
-    pub dir: PathBuf,
-    trace: Option<File>,
-    ticks: Option<File>,
-}
-
-fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> OutputError + '_ {
-    move |source| OutputError::Io {
-        path: path.to_owned(),
-        source,
-    }
-}
-
-impl OutputDir {
-    /// Creates the directory and opens its files; writes the scenario in
-    /// canonical form as `scenario.json`.
-    pub fn create(
-        dir: &Path,
-        scenario: &Scenario,
-        opts: OutputOptions,
-    ) -> Result<OutputDir, OutputError> {
-        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
-        let sc = dir.join("scenario.json");
-        std::fs::write(
-            &sc,
-            serde_json::to_string_pretty(scenario).unwrap_or_default(),
-        )
-        .map_err(io_err(&sc))?;
-        let metrics = dir.join("metrics.json");
-        // Probe that metrics.json can be written now, not only at the end.
-        File::create(&metrics).map_err(io_err(&metrics))?;
-        let open = |name: &str, on: bool| -> Result<Option<File>, OutputError> {
-            if !on {
-                return Ok(None);
-            }
-            let p = dir.join(name);
-            File::create(&p).map(Some).map_err(io_err(&p))
-        };
-        Ok(OutputDir {
-            dir: dir.to_owned(),
-            trace: open("trace.csv", opts.trace)?,
-            ticks: open("ticks.csv", opts.ticks)?,
-        })
-    }
-
-    /// A recorder writing into this directory's trace files.
-    pub fn recorder(&mut self, scenario: &Scenario, model: &Model) -> Recorder {
-        let wrap = |f: Option<File>| {
-            f.map(|f| {
-                Box::new(BufWriter::with_capacity(1 << 20, f)) as Box<dyn std::io::Write + Send>
-            })
-        };
-        Recorder::new(
-            scenario,
-            model,
-            wrap(self.trace.take()),
-            wrap(self.ticks.take()),
-        )
-    }
-
-    /// Writes `metrics.json` (any serialisable value).
-    pub fn write_metrics<T: serde::Serialize>(&self, metrics: &T) -> Result<PathBuf, OutputError> {
-        let p = self.dir.join("metrics.json");
-        let text = serde_json::to_string_pretty(metrics).unwrap_or_default();
-        std::fs::write(&p, text + "\n").map_err(io_err(&p))?;
-        Ok(p)
-    }
-}
+pub use crate::output::{OutputDir, OutputError, OutputOptions};
 
 /// Why a reference run failed.
 #[derive(Debug, thiserror::Error)]
@@ -382,6 +278,10 @@ pub fn simulate_with_faults(
         for k in plan.kills.iter().filter(|k| k.tick == tick) {
             sim.remove(k.robot as usize);
         }
+        // Every second, and at each kill and restart (a failure event).
+        let event = plan.kills.iter().any(|k| k.tick == tick)
+            || plan.restarts.iter().any(|r| r.tick == tick);
+        dir.checkpoint_due(&mut rec, event)?;
     };
     let wall = start.elapsed().as_secs_f64();
     let mut metrics = rec

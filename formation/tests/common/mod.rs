@@ -30,6 +30,7 @@ pub fn run(s: &Scenario, name: &str) -> Metrics {
         OutputOptions {
             trace: false,
             ticks: false,
+            ..OutputOptions::default()
         },
         &|| false,
     )
