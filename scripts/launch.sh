@@ -2,7 +2,9 @@
 # Starts a multi-process run the way a lab starts onboard processes: the
 # coordinator and one robot-agent per robot, each a separate background
 # process. Records the PIDs in OUT_DIR/pids.json, waits for all of them and
-# returns the coordinator's exit code.
+# returns the coordinator's exit code. Rerunnable: it removes its own
+# pids.json and passes --force, so the coordinator replaces an earlier run's
+# files in OUT_DIR (and still refuses a directory holding anything else).
 #
 #   scripts/launch.sh SCENARIO [OUT_DIR]
 #
@@ -32,8 +34,8 @@ ulimit -n "$(ulimit -Hn)" 2>/dev/null || true
 
 # shellcheck disable=SC2086
 ready="$out/.ready"
-rm -f "$ready"
-"$bin/coordinator" run "$scenario" --out "$out" --run-id "$run_id" --ready-file "$ready" ${COORDINATOR_ARGS:-} &
+rm -f "$ready" "$out/pids.json" "$out/pids.json.tmp"
+"$bin/coordinator" run "$scenario" --out "$out" --force --run-id "$run_id" --ready-file "$ready" ${COORDINATOR_ARGS:-} &
 coord=$!
 # Start the robots once the coordinator's services are up (after its
 # cleanup of any stale run with this id).

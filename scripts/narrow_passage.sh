@@ -10,6 +10,9 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 out=${1:-out/narrow_passage}
 cd "$root"
 cargo build --release --bins --quiet
+# The reference of an earlier run goes first: launch.sh's --force leaves
+# anything but a run's own files alone, and refuses a directory holding them.
+rm -rf "$out/reference"
 scripts/launch.sh scenarios/narrow_passage.toml "$out"
 target/release/coordinator simulate scenarios/narrow_passage.toml --out "$out/reference" --no-trace >/dev/null
 multi=$(grep -o '"trace_digest": "[0-9a-f]*"' "$out/metrics.json")

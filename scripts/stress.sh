@@ -268,7 +268,7 @@ def run_runtime(n, scen, d, rid, timeout, tag="run", extra=(), sample=True):
     out_f = os.path.join(d, f"{tag}.json")
     err_f = os.path.join(d, f"{tag}.log")
     so, se = open(out_f, "w"), open(err_f, "w")
-    args = [coord, "run", scen, "--out", os.path.join(d, tag), "--spawn",
+    args = [coord, "run", scen, "--out", os.path.join(d, tag), "--force", "--spawn",
             "--no-trace", "--json", "--run-id", rid,
             "--join-timeout-s", str(int(max(60, timeout)))] + list(extra)
     if deadline_ms:
@@ -479,7 +479,7 @@ for n in ns:
 
     # 2. The reference simulator.
     log(f"N={n}: reference simulator")
-    code, o, e = run_cmd([coord, "simulate", scen, "--out", os.path.join(d, "reference"), "--no-trace", "--json"], timeout)
+    code, o, e = run_cmd([coord, "simulate", scen, "--out", os.path.join(d, "reference"), "--force", "--no-trace", "--json"], timeout)
     ref = None
     if code == 0:
         ref = json.loads(o)

@@ -19,7 +19,7 @@
 use crate::cli::{hex, Failure};
 use crate::exit;
 use formation::dynamics::SliceSnapshot;
-use formation::sim::{stop_reason, OutputDir, OutputOptions, StopReason};
+use formation::sim::{stop_reason, OutputDir, StopReason};
 use formation::{AgentState, Scenario};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
@@ -67,6 +67,9 @@ pub struct RunArgs {
     /// Do not write trace.csv (the digest is still computed).
     #[arg(long)]
     pub no_trace: bool,
+    /// `--force`, `--trace-every`, `--max-output-gb`.
+    #[command(flatten)]
+    pub output: crate::cli::OutputArgs,
     /// Do not render figures and run.mcap at the end.
     #[arg(long)]
     pub no_plots: bool,
@@ -863,15 +866,8 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
     };
     plan.validate(scenario.robots.count, scenario.max_ticks)
         .map_err(|e| Failure::new(exit::INVALID_INPUT, anyhow::anyhow!(e)))?;
-    let mut dir = OutputDir::create(
-        &a.out,
-        &scenario,
-        OutputOptions {
-            trace: !a.no_trace,
-            ticks: true,
-        },
-    )
-    .map_err(|e| Failure::new(exit::OUTPUT, e))?;
+    let mut dir = OutputDir::create(&a.out, &scenario, a.output.options(!a.no_trace))
+        .map_err(crate::cli::output_failure)?;
     let stop = crate::cli::signals::install();
     if a.spawn {
         crate::cli::signals::watch_children();
@@ -1409,6 +1405,9 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
             let n = ipc_types::remove_dead_nodes(&run);
             tracing::debug!(dead_nodes = n, "cleaned up dead nodes");
         }
+        if let Err(e) = dir.checkpoint_due(&mut rec, !removed.is_empty()) {
+            tracing::warn!(tick, "metrics.json checkpoint not written: {e}");
+        }
         va = planner.step(&model, &snap);
         std::mem::swap(&mut robots, &mut next);
         tick += 1;
@@ -1479,7 +1478,8 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
         );
     }
     tracing::debug!(path = %path.display(), digest = %metrics.trace_digest, hash = %hex(&hash), "metrics written");
-    crate::cli::after_run_outputs(&a.out, !a.no_trace, !a.no_plots);
+    let interrupted = reason == StopReason::Interrupted;
+    crate::cli::after_run_outputs(&a.out, !a.no_trace, !a.no_plots, interrupted);
     Ok(match reason {
         StopReason::Interrupted => stop.exit_code(),
         StopReason::Stalled => exit::STALLED,

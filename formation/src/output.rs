@@ -34,14 +34,17 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-/// The files a run writes at the top of its output directory (`run.mcap`
-/// by `coordinator plot --mcap` or after a run).
+/// The files the project writes at the top of an output directory: a
+/// run's, `run.mcap` (after a run, or `coordinator plot --mcap`),
+/// `pids.json` (`scripts/launch.sh`) and `run.rrd` (`scripts/rerun_check.sh`).
 pub const OWN_FILES: &[&str] = &[
     "metrics.json",
     "trace.csv",
     "ticks.csv",
     "scenario.json",
     "run.mcap",
+    "pids.json",
+    "run.rrd",
 ];
 
 /// The sub-directory the figures go into.
@@ -254,19 +257,21 @@ pub fn check_size(robots: usize, max_ticks: u64, opts: &OutputOptions) -> Result
 
 static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
-/// A fresh temporary name for `name`, in the form [`is_own_file`] knows.
+/// A fresh temporary name for `name`, in the form [`is_own_file`] knows:
+/// `.tmp.PID.N.NAME` (the extension stays last: plotters' PNG and GIF
+/// encoders choose the format by it).
 fn temp_name(name: &str) -> String {
     let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
-    format!(".{name}.{}.{n}.tmp", std::process::id())
+    format!(".tmp.{}.{n}.{name}", std::process::id())
 }
 
-/// Whether `name` is a temporary file of one of `known` (`.NAME.PID.N.tmp`).
+/// Whether `name` is a temporary file of one of `known` (`.tmp.PID.N.NAME`).
 fn is_temp_of(name: &str, known: &[&str]) -> bool {
-    let Some(inner) = name.strip_prefix('.').and_then(|s| s.strip_suffix(".tmp")) else {
+    let Some(inner) = name.strip_prefix(".tmp.") else {
         return false;
     };
-    let mut parts = inner.rsplitn(3, '.');
-    let (Some(n), Some(pid), Some(base)) = (parts.next(), parts.next(), parts.next()) else {
+    let mut parts = inner.splitn(3, '.');
+    let (Some(pid), Some(n), Some(base)) = (parts.next(), parts.next(), parts.next()) else {
         return false;
     };
     let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
@@ -426,10 +431,15 @@ pub fn prepare(dir: &Path, force: bool) -> Result<(), OutputError> {
         return Ok(());
     }
     if !force {
+        // The top-level entries only: `plots/` stands for its figures.
         let mut names: Vec<String> = own
             .iter()
-            .filter_map(|p| p.strip_prefix(dir).ok())
-            .map(|p| p.display().to_string())
+            .filter(|p| p.parent() == Some(dir))
+            .filter_map(|p| p.file_name())
+            .map(|n| match n.to_string_lossy() {
+                n if n == PLOTS_DIR => format!("{PLOTS_DIR}/"),
+                n => n.into_owned(),
+            })
             .collect();
         names.sort();
         return Err(OutputError::NotEmpty {

@@ -63,12 +63,12 @@ pub const TABLE: &[ExitCode] = &[
     },
     ExitCode {
         code: 2,
-        coordinator: "invalid input: bad CLI value, malformed/invalid/unreadable scenario, infeasible design-map point, more robots than the descriptor limit allows (message names the field)",
+        coordinator: "invalid input: bad CLI value, malformed/invalid/unreadable scenario, infeasible design-map point, more robots than the descriptor limit allows, outputs estimated above `--max-output-gb` (message names the field)",
         robot: "invalid input: bad argument, id outside the scenario, bad `--scenario` file",
     },
     ExitCode {
         code: 3,
-        coordinator: "output directory not writable (checked before the run starts)",
+        coordinator: "output directory not writable, not empty (without `--force`), or holding files no run writes (checked before the run starts)",
         robot: "refused: protocol version, wire types or scenario hash differ from the coordinator's",
     },
     ExitCode {
@@ -162,10 +162,12 @@ pub mod coordinator {
         /// An unexpected internal failure.
         INTERNAL = 1;
         /// Invalid input: a bad command-line value, a malformed, invalid or
-        /// unreadable scenario, or more robots than the descriptor limit
-        /// allows. The message on stderr names the field.
+        /// unreadable scenario, more robots than the descriptor limit
+        /// allows, or outputs estimated above `--max-output-gb`. The
+        /// message on stderr names the field.
         INVALID_INPUT = 2;
-        /// The output directory cannot be created or written.
+        /// The output directory cannot be created or written, is not empty
+        /// (without `--force`), or holds files no run writes.
         OUTPUT = 3;
         /// Not every robot joined within the join timeout.
         JOIN_TIMEOUT = 4;

@@ -71,24 +71,49 @@ pub(crate) fn save(
     Ok(out)
 }
 
-/// Writes one figure as SVG.
+fn write_err(path: &Path) -> impl FnOnce(std::io::Error) -> PlotError + '_ {
+    |source| PlotError::Write {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+/// Writes one figure as SVG: drawn into memory, then written through a
+/// fresh temporary file renamed over `path` (a symlink there is replaced,
+/// never followed: `formation::output`).
 pub(crate) fn save_svg(fig: &impl Figure, path: &Path) -> Result<(), PlotError> {
-    let root = SVGBackend::new(path, fig.size()).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
-    fig.draw(&root).map_err(|e| draw_err(path, e))?;
-    root.present().map_err(|e| draw_err(path, e))?;
-    drop(root);
+    let mut text = String::new();
+    {
+        let root = SVGBackend::with_string(&mut text, fig.size()).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
+        fig.draw(&root).map_err(|e| draw_err(path, e))?;
+        root.present().map_err(|e| draw_err(path, e))?;
+    }
+    formation::output::write_atomic(path, text.as_bytes()).map_err(write_err(path))?;
     check_written(path)
 }
 
-/// Writes one figure as PNG.
-pub(crate) fn save_png(fig: &impl Figure, path: &Path) -> Result<(), PlotError> {
-    let root = BitMapBackend::new(path, fig.size()).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
-    fig.draw(&root).map_err(|e| draw_err(path, e))?;
-    root.present().map_err(|e| draw_err(path, e))?;
-    drop(root);
+/// Renders into a fresh temporary file next to `path` that `render` opens
+/// by its path (plotters' bitmap backends write only to a path), then
+/// renames it over `path`.
+pub(crate) fn via_temp(
+    path: &Path,
+    render: impl FnOnce(&Path) -> Result<(), PlotError>,
+) -> Result<(), PlotError> {
+    let tmp = formation::output::AtomicFile::create(path).map_err(write_err(path))?;
+    render(tmp.temp_path())?;
+    tmp.commit().map_err(write_err(path))?;
     check_written(path)
+}
+
+/// Writes one figure as PNG (through [`via_temp`]).
+pub(crate) fn save_png(fig: &impl Figure, path: &Path) -> Result<(), PlotError> {
+    via_temp(path, |tmp| {
+        let root = BitMapBackend::new(tmp, fig.size()).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
+        fig.draw(&root).map_err(|e| draw_err(path, e))?;
+        root.present().map_err(|e| draw_err(path, e))
+    })
 }
 
 /// The SVG backend reports write errors only on drop: check the file.

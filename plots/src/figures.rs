@@ -907,18 +907,17 @@ pub(crate) fn animation(run: &Run, path: &Path) -> Result<PathBuf, PlotError> {
     let size = view.canvas(false);
     let frames = sampled(run.ticks.len(), MAX_FRAMES);
     let delay_ms = 70;
-    let root = BitMapBackend::gif(path, size, delay_ms)
-        .map_err(|e| err(&e))?
-        .into_drawing_area();
-    for &k in &frames {
-        frame(run, &view, &root, k, &frames).map_err(|e| err(&e))?;
-        root.present().map_err(|e| err(&e))?;
-    }
-    drop(root);
-    match std::fs::metadata(path) {
-        Ok(m) if m.len() > 0 => Ok(path.to_owned()),
-        _ => Err(err(&"no GIF written")),
-    }
+    crate::draw::via_temp(path, |tmp| {
+        let root = BitMapBackend::gif(tmp, size, delay_ms)
+            .map_err(|e| err(&e))?
+            .into_drawing_area();
+        for &k in &frames {
+            frame(run, &view, &root, k, &frames).map_err(|e| err(&e))?;
+            root.present().map_err(|e| err(&e))?;
+        }
+        Ok(())
+    })?;
+    Ok(path.to_owned())
 }
 
 fn frame<DB: DrawingBackend>(

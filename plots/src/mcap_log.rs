@@ -13,10 +13,10 @@ use crate::proto::{self, color, pose, timestamp, vector3, Msg};
 use crate::run::Run;
 use crate::PlotError;
 use formation::obstacle::Obstacle;
+use formation::output::AtomicFile;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{WriteOptions, Writer};
 use std::collections::BTreeMap;
-use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
@@ -234,7 +234,7 @@ fn metrics_msg(ns: u64, row: &crate::run::TickRow) -> Vec<u8> {
 }
 
 struct Log {
-    w: Writer<BufWriter<File>>,
+    w: Writer<BufWriter<AtomicFile>>,
     seq: BTreeMap<u16, u32>,
     path: PathBuf,
 }
@@ -304,7 +304,9 @@ impl Log {
 pub fn write_mcap(out_dir: &Path) -> Result<PathBuf, PlotError> {
     let run = Run::load(out_dir)?;
     let path = out_dir.join("run.mcap");
-    let file = File::create(&path).map_err(|source| PlotError::Write {
+    // A fresh temporary file renamed over run.mcap at the end: a symlink
+    // planted there is replaced, never followed (`formation::output`).
+    let file = AtomicFile::create(&path).map_err(|source| PlotError::Write {
         path: path.clone(),
         source,
     })?;
@@ -505,6 +507,16 @@ pub fn write_mcap(out_dir: &Path) -> Result<PathBuf, PlotError> {
     r.map_err(log.err())?;
     let r = log.w.finish();
     r.map_err(log.err())?;
+    let write = |source| PlotError::Write {
+        path: path.clone(),
+        source,
+    };
+    let file = log
+        .w
+        .into_inner()
+        .into_inner()
+        .map_err(|e| write(e.into_error()))?;
+    file.commit().map_err(write)?;
     tracing::info!(path = %path.display(), "MCAP log written");
     Ok(path)
 }

@@ -310,7 +310,10 @@ const MAX_SLOTS: usize = 100_000;
 
 /// Refuses a `trace.csv` that is not the trace `metrics.json` describes
 /// (files of two runs in one directory): its digest, recomputed from the
-/// rows, must be the metrics' `trace_digest` (when the metrics have one).
+/// rows, must be the metrics' `trace_file_digest` (a trace written every
+/// K > 1 ticks) or else `trace_digest` (when the metrics have one). The
+/// checkpoint of an unfinished run (`complete = false`) covers the ticks up
+/// to its `ticks`; the rows the run wrote after it are not checked.
 fn check_digest(
     trace_path: &Path,
     metrics_path: &Path,
@@ -319,11 +322,19 @@ fn check_digest(
     va: &[AgentState],
     robots: &[Vec<Option<AgentState>>],
 ) -> Result<(), PlotError> {
-    let Some(want) = metrics["trace_digest"].as_str() else {
+    let file_digest = metrics["trace_file_digest"].as_str();
+    let Some(want) = file_digest.or(metrics["trace_digest"].as_str()) else {
         return Ok(());
     };
+    let upto = match (&metrics["complete"], metrics["ticks"].as_u64()) {
+        (serde_json::Value::Bool(false), Some(last)) => {
+            tracing::warn!("metrics.json is the checkpoint of an unfinished run (complete = false) at tick {last}");
+            last
+        }
+        _ => u64::MAX,
+    };
     let mut d = formation::metrics::TraceDigest::default();
-    for (k, &tick) in ticks.iter().enumerate() {
+    for (k, &tick) in ticks.iter().enumerate().take_while(|&(_, &t)| t <= upto) {
         let members: Vec<(usize, &AgentState)> = robots[k]
             .iter()
             .enumerate()

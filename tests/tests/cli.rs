@@ -244,3 +244,183 @@ fn a_stalled_run_exits_9_and_names_why() {
         .unwrap()
         .contains("no progress"));
 }
+
+/// A copy of the narrow passage cut to `ticks` ticks.
+fn short_narrow_passage(ticks: u64) -> std::path::PathBuf {
+    long_scenario("narrow_passage.toml", ticks)
+}
+
+fn simulate_into(sc: &std::path::Path, out: &std::path::Path, extra: &[&str]) -> Ran {
+    let mut args = vec![
+        "simulate",
+        sc.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ];
+    args.extend(extra);
+    coordinator(&args)
+}
+
+#[test]
+fn sigkill_mid_run_leaves_a_readable_checkpoint() {
+    // Ten million ticks: the run is far from its end when it is killed.
+    let sc = long_scenario("narrow_passage.toml", 10_000_000);
+    let out = temp_dir("sigkill");
+    let child = start(
+        Command::new(bin("coordinator"))
+            .args(["simulate", sc.to_str().unwrap(), "--out"])
+            .arg(&out)
+            .args(["--quiet", "--max-output-gb", "100"]),
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    signal(child.id(), libc::SIGKILL);
+    let r = finish(child, "simulate (killed)".into(), T);
+    assert_eq!(r.status.code(), None, "{r}");
+    let m = metrics(&out);
+    assert_eq!(m["complete"], false, "{m:#}");
+    assert_eq!(m["stop_reason"], "running");
+    let ticks = m["ticks"].as_u64().unwrap();
+    assert!(ticks > 0, "{m:#}");
+    assert_eq!(m["robots"], 5);
+    // The trace files reached the disk at the checkpoint: every tick up to
+    // it has its ticks.csv row.
+    let rows = std::fs::read_to_string(out.join("ticks.csv")).unwrap();
+    assert!(
+        rows.lines().count() as u64 > ticks,
+        "{} rows",
+        rows.lines().count()
+    );
+    // `plot` accepts the checkpoint: the trace's first ticks are the ones
+    // its digest covers.
+    coordinator(&["plot", out.to_str().unwrap()]).expect_code(0);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_non_empty_out_is_refused_unless_forced_and_foreign_files_always() {
+    let sc = short_narrow_passage(100);
+    let out = temp_dir("reuse");
+    simulate_into(&sc, &out, &["--no-plots"]).expect_code(0);
+    let r = simulate_into(&sc, &out, &["--no-plots"]);
+    r.expect_code(3);
+    assert!(
+        r.stderr.contains("not empty") && r.stderr.contains("--force"),
+        "{r}"
+    );
+    // The case: a --no-trace run over a traced one leaves no trace.
+    simulate_into(&sc, &out, &["--no-trace", "--force"]).expect_code(0);
+    assert!(!out.join("trace.csv").exists());
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    let r = simulate_into(&sc, &out, &["--force"]);
+    r.expect_code(3);
+    assert!(r.stderr.contains("notes.txt"), "{r}");
+    assert_eq!(
+        std::fs::read_to_string(out.join("notes.txt")).unwrap(),
+        "mine"
+    );
+    let r = coordinator(&[
+        "run",
+        sc.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--force",
+        "--spawn",
+    ]);
+    r.expect_code(3);
+    assert!(r.stderr.contains("notes.txt"), "{r}");
+}
+
+#[test]
+fn a_symlink_planted_in_out_is_not_followed() {
+    let sc = short_narrow_passage(100);
+    let d = temp_dir("planted");
+    let out = d.join("out");
+    std::fs::create_dir(&out).unwrap();
+    let elsewhere = d.join("elsewhere");
+    std::fs::write(&elsewhere, "precious").unwrap();
+    for f in ["trace.csv", "ticks.csv", "metrics.json", "run.mcap"] {
+        std::os::unix::fs::symlink(&elsewhere, out.join(f)).unwrap();
+    }
+    std::fs::create_dir(out.join("plots")).unwrap();
+    std::os::unix::fs::symlink(&elsewhere, out.join("plots/fpf.svg")).unwrap();
+    simulate_into(&sc, &out, &["--force"]).expect_code(0);
+    assert_eq!(std::fs::read_to_string(&elsewhere).unwrap(), "precious");
+    for f in ["trace.csv", "metrics.json", "run.mcap", "plots/fpf.svg"] {
+        let m = std::fs::symlink_metadata(out.join(f)).unwrap();
+        assert!(m.file_type().is_file() && m.len() > 0, "{f}");
+    }
+    // Links planted after the run, before `plot`, are not followed either.
+    for f in ["run.mcap", "plots/fpf.svg", "plots/run.gif"] {
+        std::fs::remove_file(out.join(f)).unwrap();
+        std::os::unix::fs::symlink(&elsewhere, out.join(f)).unwrap();
+    }
+    coordinator(&["plot", out.to_str().unwrap(), "--png", "--mcap"]).expect_code(0);
+    assert_eq!(std::fs::read_to_string(&elsewhere).unwrap(), "precious");
+}
+
+#[test]
+fn a_run_too_large_for_the_bound_is_refused_naming_the_fix() {
+    let sc = long_scenario("narrow_passage.toml", 100_000_000);
+    let out = temp_dir("huge");
+    for sub in ["simulate", "run"] {
+        let r = coordinator(&[sub, sc.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        r.expect_code(2);
+        assert!(
+            r.stderr.contains("max_ticks = 100000000") && r.stderr.contains("--trace-every 7 "),
+            "{r}"
+        );
+        assert_eq!(std::fs::read_dir(&out).unwrap().count(), 0, "{sub} wrote");
+    }
+    let r = coordinator(&[
+        "simulate",
+        sc.to_str().unwrap(),
+        "--out",
+        "/tmp/x",
+        "--trace-every",
+        "0",
+    ]);
+    r.expect_code(2);
+}
+
+#[test]
+fn trace_every_keeps_the_digest_and_plot_checks_the_rows() {
+    let sc = short_narrow_passage(400);
+    let (full, sparse) = (temp_dir("every1"), temp_dir("every10"));
+    simulate_into(&sc, &full, &["--no-plots"]).expect_code(0);
+    simulate_into(&sc, &sparse, &["--trace-every", "10"]).expect_code(0);
+    let (a, b) = (metrics(&full), metrics(&sparse));
+    assert_eq!(a["trace_digest"], b["trace_digest"]);
+    assert_eq!(
+        (a["complete"].clone(), b["complete"].clone()),
+        (true.into(), true.into())
+    );
+    assert_eq!(b["trace_every"], 10);
+    assert!(sparse.join("plots/trajectories.svg").is_file());
+    let rows = std::fs::read_to_string(sparse.join("trace.csv")).unwrap();
+    assert_eq!(rows.lines().count(), 1 + 41 * 6);
+}
+
+#[test]
+fn an_interrupted_run_skips_the_figures() {
+    let sc = long_scenario("narrow_passage.toml", 10_000_000);
+    let out = temp_dir("sigint");
+    let child = start(
+        Command::new(bin("coordinator"))
+            .args(["simulate", sc.to_str().unwrap(), "--out"])
+            .arg(&out)
+            .args(["--quiet", "--max-output-gb", "100"]),
+    );
+    std::thread::sleep(Duration::from_millis(800));
+    signal(child.id(), libc::SIGINT);
+    let r = finish(child, "simulate (interrupted)".into(), T);
+    r.expect_code(130);
+    assert!(r.stderr.contains("figures skipped"), "{r}");
+    assert!(!out.join("plots").exists() && !out.join("run.mcap").exists());
+    let m = metrics(&out);
+    assert_eq!(
+        (m["complete"].clone(), m["stop_reason"].clone()),
+        (true.into(), "interrupted".into())
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -63,7 +63,7 @@ fn a_non_empty_directory_is_refused_unless_forced() {
     std::fs::write(d.join("metrics.json"), "{}").unwrap();
     std::fs::create_dir(d.join("plots")).unwrap();
     std::fs::write(d.join("plots/fpf.svg"), "<svg/>").unwrap();
-    std::fs::write(d.join(".trace.csv.123.4.tmp"), "").unwrap();
+    std::fs::write(d.join(".tmp.123.4.trace.csv"), "").unwrap();
     let e = prepare(&d, false).unwrap_err();
     assert!(matches!(e, OutputError::NotEmpty { .. }), "{e}");
     let msg = e.to_string();
