@@ -360,7 +360,7 @@ impl Recorder {
             }
         }
         self.hasher.tick(tick, &va, self.scratch_ids.len());
-        let written = tick % self.trace_every == 0;
+        let written = tick.is_multiple_of(self.trace_every);
         if let (Some(h), true) = (self.file_hasher.as_mut(), written) {
             h.tick(tick, &va, self.scratch_ids.len());
         }

@@ -116,6 +116,18 @@ fn launch_script_reads_the_robot_count_from_any_toml_form() {
         T,
     );
     r.expect_code(0);
+    // Rerunnable into the same directory (its own pids.json and the run's
+    // files are replaced).
+    let again = run(
+        Command::new(root().join("scripts/launch.sh"))
+            .arg(&sc)
+            .arg(&out)
+            .env("RUN_ID", rid.as_str())
+            .env("BIN_DIR", bin_dir())
+            .env("COORDINATOR_ARGS", "--no-plots"),
+        T,
+    );
+    again.expect_code(0);
     let m = metrics(&out);
     assert_eq!(m["robots"], 5);
     assert_eq!(
