@@ -334,8 +334,9 @@ fn robots_stop_when_the_coordinator_dies_and_the_id_can_be_reused() {
     let rid = run_id("cd");
     let coord = waiting_coordinator(&sc, &out, &rid, &[]);
     let robots: Vec<Child> = (0..5).map(|i| robot(&rid, i, "robot-agent")).collect();
-    // Let it tick for a while (it would run for minutes).
-    std::thread::sleep(Duration::from_millis(1500));
+    // Let it tick for a while (it would run for minutes), past its first
+    // checkpoint (a second after the robots joined).
+    std::thread::sleep(Duration::from_millis(2500));
     signal(coord.id(), libc::SIGKILL);
     let killed_at = Instant::now();
     let _ = finish(coord, "coordinator".into(), Duration::from_secs(30));
@@ -351,6 +352,10 @@ fn robots_stop_when_the_coordinator_dies_and_the_id_can_be_reused() {
         killed_at.elapsed()
     );
     assert_clean(&rid);
+    // What it measured up to its last checkpoint survived it.
+    let m = metrics(&out);
+    assert_eq!(m["complete"], false, "{m:#}");
+    assert!(m["ticks"].as_u64().unwrap() > 0, "{m:#}");
     // The same id runs again.
     let out2 = temp_dir("cdeath2");
     run(
