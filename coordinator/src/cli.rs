@@ -194,9 +194,9 @@ pub struct SimulateArgs {
 #[derive(Debug, Clone, clap::Args)]
 pub struct OutputArgs {
     /// Reuse a non-empty --out: remove the files an earlier run wrote there
-    /// (metrics.json, trace.csv, ticks.csv, scenario.json, run.mcap and the
-    /// figures in plots/). A directory holding anything else is still
-    /// refused, and those files are left alone.
+    /// (metrics.json, trace.csv, ticks.csv, scenario.json, run.mcap,
+    /// pids.json, run.rrd and the figures in plots/). A directory holding
+    /// anything else is still refused, and those files are left alone.
     #[arg(long)]
     pub force: bool,
     /// Write the rows of trace.csv and ticks.csv only every K ticks (the

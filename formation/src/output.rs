@@ -141,7 +141,7 @@ pub enum OutputError {
         names: Vec<String>,
     },
     /// The estimated output exceeds the bound.
-    #[error("{}", too_large(*.estimate, *.bound, *.max_ticks, *.fits_every))]
+    #[error("{}", too_large(*.estimate, *.bound, *.max_ticks, *.fits_every, *.no_trace_fits))]
     TooLarge {
         /// Estimated bytes.
         estimate: u64,
@@ -151,6 +151,8 @@ pub enum OutputError {
         max_ticks: u64,
         /// The smallest `--trace-every` that fits, if any does.
         fits_every: Option<u64>,
+        /// Whether the run would fit without `trace.csv`.
+        no_trace_fits: bool,
     },
     /// `trace_every` is 0.
     #[error("--trace-every must be at least 1 (1 writes every tick)")]
@@ -182,11 +184,20 @@ fn list(names: &[String]) -> String {
     s
 }
 
-fn too_large(estimate: u64, bound: u64, max_ticks: u64, every: Option<u64>) -> String {
+fn too_large(
+    estimate: u64,
+    bound: u64,
+    max_ticks: u64,
+    every: Option<u64>,
+    no_trace_fits: bool,
+) -> String {
     let gb = |b: u64| b as f64 / 1e9;
+    let no_trace = if no_trace_fits { ", or --no-trace" } else { "" };
     let fix = match every {
-        Some(k) => format!("lower max_ticks, pass --trace-every {k} (or more), or --no-trace"),
-        None => "lower max_ticks (ticks.csv alone exceeds the bound)".to_owned(),
+        Some(k) => format!("lower max_ticks, pass --trace-every {k} (or more){no_trace}"),
+        None => {
+            "lower max_ticks or robots.count (even two ticks' rows exceed the bound)".to_owned()
+        }
     };
     format!(
         "max_ticks = {max_ticks}: the run would write about {:.1} GB of trace.csv and ticks.csv, above the bound of {:.1} GB: {fix}, or raise the bound with --max-output-gb",
@@ -224,16 +235,15 @@ pub fn check_size(robots: usize, max_ticks: u64, opts: &OutputOptions) -> Result
     if estimate <= bound {
         return Ok(());
     }
-    let fits = |k: u64| {
-        estimate_bytes(
-            robots,
-            max_ticks,
-            &OutputOptions {
-                trace_every: k,
-                ..*opts
-            },
-        ) <= bound
+    let fits_with = |trace_every: u64, trace: bool| {
+        let o = OutputOptions {
+            trace_every,
+            trace,
+            ..*opts
+        };
+        estimate_bytes(robots, max_ticks, &o) <= bound
     };
+    let fits = |k: u64| fits_with(k, opts.trace);
     // The estimate falls with k: the smallest k that fits, by bisection.
     let fits_every = fits(max_ticks.max(1)).then(|| {
         let (mut lo, mut hi) = (opts.trace_every, max_ticks.max(1));
@@ -252,6 +262,7 @@ pub fn check_size(robots: usize, max_ticks: u64, opts: &OutputOptions) -> Result
         bound,
         max_ticks,
         fits_every,
+        no_trace_fits: opts.trace && fits_with(opts.trace_every, false),
     })
 }
 

@@ -162,7 +162,14 @@ fn the_size_bound_names_max_ticks_and_the_decimation_that_fits() {
         msg.contains("max_ticks = 100000000") && msg.contains(&format!("--trace-every {k}")),
         "{msg}"
     );
+    assert!(msg.contains("--no-trace"), "{msg}");
     assert!(e.is_invalid_input());
+    // ticks.csv alone is 18 GB here: --no-trace is not offered.
+    let msg = check_size(64, 200_000_000, &o).unwrap_err().to_string();
+    assert!(
+        msg.contains("--trace-every") && !msg.contains("--no-trace"),
+        "{msg}"
+    );
     let unbounded = OutputOptions {
         max_output_bytes: None,
         ..o
