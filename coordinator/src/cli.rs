@@ -4,7 +4,7 @@ use crate::exit;
 use clap::{Parser, Subcommand, ValueEnum};
 use formation::design_map::{self, Range};
 use formation::scenario::{Scenario, ScenarioError};
-use formation::sim::{self, OutputOptions, SimulateError};
+use formation::sim::{self, SimulateError};
 use std::path::PathBuf;
 
 /// Quasi-centralized formation path planning: reference simulator, design
@@ -178,7 +178,7 @@ pub struct SimulateArgs {
     pub quiet: bool,
     /// `--force`, `--trace-every`, `--max-output-gb`.
     #[command(flatten)]
-    pub output: OutputArgs,
+    pub output: crate::output_args::OutputArgs,
     /// Remove robot ID from the membership after tick TICK, exactly as
     /// `coordinator run --spawn --kill ID@TICK` does (repeatable): the
     /// reference of a fault run.
@@ -188,60 +188,6 @@ pub struct SimulateArgs {
     /// seen, as `coordinator run --restart ID@TICK` does (repeatable).
     #[arg(long = "restart", value_name = "ID@TICK")]
     pub restart: Vec<formation::faults::Kill>,
-}
-
-/// How a run writes its output directory (`simulate` and `run`).
-#[derive(Debug, Clone, clap::Args)]
-pub struct OutputArgs {
-    /// Reuse a non-empty --out: remove the files an earlier run wrote there
-    /// (metrics.json, trace.csv, ticks.csv, scenario.json, run.mcap,
-    /// pids.json, run.rrd and the figures in plots/). A directory holding
-    /// anything else is still refused, and those files are left alone.
-    #[arg(long)]
-    pub force: bool,
-    /// Write the rows of trace.csv and ticks.csv only every K ticks (the
-    /// trace digest still covers every tick).
-    #[arg(long, value_name = "K", default_value_t = 1,
-        value_parser = clap::value_parser!(u64).range(1..))]
-    pub trace_every: u64,
-    /// Refuse a run whose trace.csv and ticks.csv are estimated above this
-    /// many gigabytes (10^9 bytes) before it starts (exit 2).
-    #[arg(long, value_name = "GB", default_value_t = 10.0, value_parser = positive_gb)]
-    pub max_output_gb: f64,
-}
-
-impl OutputArgs {
-    /// The output options of a run, with or without `trace.csv`.
-    pub fn options(&self, trace: bool) -> OutputOptions {
-        OutputOptions {
-            trace,
-            ticks: true,
-            trace_every: self.trace_every,
-            force: self.force,
-            max_output_bytes: Some((self.max_output_gb * 1e9).min(u64::MAX as f64) as u64),
-        }
-    }
-}
-
-/// Parses `--max-output-gb`: a positive number of gigabytes.
-fn positive_gb(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v > 0.0 && !v.is_nan() => Ok(v),
-        _ => Err(format!(
-            "`{s}` is not a positive number of gigabytes (for example 50)"
-        )),
-    }
-}
-
-/// The exit code of an output error: 2 for the user's values (a run too
-/// large, a bad `--trace-every`), 3 for the directory.
-pub fn output_failure(e: sim::OutputError) -> Failure {
-    let code = if e.is_invalid_input() {
-        exit::INVALID_INPUT
-    } else {
-        exit::OUTPUT
-    };
-    Failure::new(code, e)
 }
 
 /// `coordinator validate`: every problem (exit 2), else a summary with
@@ -426,7 +372,7 @@ fn simulate(a: SimulateArgs) -> Result<i32, Failure> {
     )
     .map_err(|e| match e {
         SimulateError::Invalid(_) => Failure::new(exit::INVALID_INPUT, e),
-        SimulateError::Output(e) => output_failure(e),
+        SimulateError::Output(e) => crate::output_args::output_failure(e),
     })?;
     if a.json {
         println!("{}", serde_json::to_string(&m).unwrap_or_default());

@@ -69,7 +69,7 @@ pub struct RunArgs {
     pub no_trace: bool,
     /// `--force`, `--trace-every`, `--max-output-gb`.
     #[command(flatten)]
-    pub output: crate::cli::OutputArgs,
+    pub output: crate::output_args::OutputArgs,
     /// Do not render figures and run.mcap at the end.
     #[arg(long)]
     pub no_plots: bool,
@@ -867,7 +867,7 @@ pub fn run(a: RunArgs) -> Result<i32, Failure> {
     plan.validate(scenario.robots.count, scenario.max_ticks)
         .map_err(|e| Failure::new(exit::INVALID_INPUT, anyhow::anyhow!(e)))?;
     let mut dir = OutputDir::create(&a.out, &scenario, a.output.options(!a.no_trace))
-        .map_err(crate::cli::output_failure)?;
+        .map_err(crate::output_args::output_failure)?;
     let stop = crate::cli::signals::install();
     if a.spawn {
         crate::cli::signals::watch_children();
