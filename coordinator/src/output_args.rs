@@ -3,8 +3,8 @@
 //! their own module so that both commands use them without depending on
 //! each other.
 
-use crate::cli::Failure;
 use crate::exit;
+use crate::failure::Failure;
 use formation::output::{OutputError, OutputOptions};
 
 /// How a run writes its output directory (`simulate` and `run`).
