@@ -6,7 +6,7 @@ pub use crate::progress::Progress;
 use clap::{Parser, Subcommand, ValueEnum};
 use formation::design_map::{self, Range};
 use formation::scenario::{Scenario, ScenarioError};
-use formation::sim::{self, OutputOptions, SimulateError};
+use formation::sim::{self, SimulateError};
 use std::path::PathBuf;
 
 /// Quasi-centralized formation path planning: reference simulator, design
@@ -58,8 +58,18 @@ pub struct PlotArgs {
 
 /// Renders a run's figures and MCAP log after it ended. A failure is
 /// reported but never costs the run: its metrics are already written.
-pub fn after_run_outputs(out: &std::path::Path, trace: bool, enabled: bool) {
+/// An interrupted run skips them (rendering a long trace takes minutes and
+/// memory the user who pressed Ctrl-C did not ask for): `coordinator plot`
+/// renders them when asked.
+pub fn after_run_outputs(out: &std::path::Path, trace: bool, enabled: bool, interrupted: bool) {
     if !(trace && enabled) {
+        return;
+    }
+    if interrupted {
+        eprintln!(
+            "figures skipped (the run was interrupted): render them with `coordinator plot {} --mcap`",
+            out.display()
+        );
         return;
     }
     let t = std::time::Instant::now();
@@ -107,6 +117,9 @@ pub struct SimulateArgs {
     /// No progress and no summary (errors and warnings still go to stderr).
     #[arg(long)]
     pub quiet: bool,
+    /// `--force`, `--trace-every`, `--max-output-gb`.
+    #[command(flatten)]
+    pub output: crate::output_args::OutputArgs,
     /// Remove robot ID from the membership after tick TICK, exactly as
     /// `coordinator run --spawn --kill ID@TICK` does (repeatable): the
     /// reference of a fault run.
@@ -279,17 +292,15 @@ fn run_multi_process(a: crate::runtime::RunArgs) -> Result<i32, Failure> {
             rt.failures.len()
         );
     }
-    after_run_outputs(&a.out, !a.no_trace, !a.no_plots);
+    let interrupted = outcome.reason == formation::sim::StopReason::Interrupted;
+    after_run_outputs(&a.out, !a.no_trace, !a.no_plots, interrupted);
     Ok(outcome.exit_code())
 }
 
 fn simulate(a: SimulateArgs) -> Result<i32, Failure> {
     let scenario = load_scenario(&a.scenario)?;
     let stop = crate::signals::install();
-    let opts = OutputOptions {
-        trace: !a.no_trace,
-        ticks: true,
-    };
+    let opts = a.output.options(!a.no_trace);
     let mut progress = Progress::new(a.quiet || a.json, scenario.max_ticks);
     let m = sim::simulate_with_faults(
         &scenario,
@@ -306,7 +317,7 @@ fn simulate(a: SimulateArgs) -> Result<i32, Failure> {
     )
     .map_err(|e| match e {
         SimulateError::Invalid(_) => Failure::new(exit::INVALID_INPUT, e),
-        SimulateError::Output(_) => Failure::new(exit::OUTPUT, e),
+        SimulateError::Output(e) => crate::output_args::output_failure(e),
     })?;
     if a.json {
         println!("{}", serde_json::to_string(&m).unwrap_or_default());
@@ -314,8 +325,9 @@ fn simulate(a: SimulateArgs) -> Result<i32, Failure> {
         print_summary(&m, &a.out);
     }
     progress.finish();
-    after_run_outputs(&a.out, !a.no_trace, !a.no_plots);
     use formation::sim::StopReason;
+    let interrupted = m.stop_reason == StopReason::Interrupted.as_str();
+    after_run_outputs(&a.out, !a.no_trace, !a.no_plots, interrupted);
     Ok(if m.stop_reason == StopReason::Interrupted.as_str() {
         stop.exit_code()
     } else if m.stop_reason == StopReason::Stalled.as_str() {

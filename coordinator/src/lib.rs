@@ -14,6 +14,7 @@ pub mod admission;
 pub mod cli;
 pub mod exit;
 pub mod failure;
+pub mod output_args;
 pub mod progress;
 pub mod run_metrics;
 pub mod runtime;

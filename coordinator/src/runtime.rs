@@ -54,6 +54,9 @@ pub struct RunArgs {
     /// Do not write trace.csv (the digest is still computed).
     #[arg(long)]
     pub no_trace: bool,
+    /// `--force`, `--trace-every`, `--max-output-gb`.
+    #[command(flatten)]
+    pub output: crate::output_args::OutputArgs,
     /// Do not render figures and run.mcap at the end.
     #[arg(long)]
     pub no_plots: bool,
@@ -176,6 +179,9 @@ pub struct RunConfig {
     pub deadline: Duration,
     /// Write `trace.csv`.
     pub trace: bool,
+    /// How the output directory is written (`--force`, `--trace-every`,
+    /// `--max-output-gb`; `trace` as above).
+    pub output: OutputOptions,
     /// Scheduled kills and restarts (with spawned robots only).
     pub plan: FaultPlan,
     /// A file to write the run id into once the services are up.
@@ -218,6 +224,7 @@ impl RunArgs {
             join_timeout: Duration::from_secs_f64(self.join_timeout_s),
             deadline: Duration::from_millis(self.deadline_ms),
             trace: !self.no_trace,
+            output: self.output.options(!self.no_trace),
             plan,
             ready_file: self.ready_file.clone(),
             wake: self.wake,
@@ -347,15 +354,8 @@ fn write_ready_file(cfg: &RunConfig) -> Result<(), Failure> {
 /// `coordinator run`: the whole multi-process run of `cfg`.
 pub fn run(cfg: &RunConfig) -> Result<RunOutcome, Failure> {
     let (model, init) = cfg.scenario.compile().map_err(invalid)?;
-    let dir = OutputDir::create(
-        &cfg.out,
-        &cfg.scenario,
-        OutputOptions {
-            trace: cfg.trace,
-            ticks: true,
-        },
-    )
-    .map_err(|e| Failure::new(exit::OUTPUT, e))?;
+    let dir = OutputDir::create(&cfg.out, &cfg.scenario, cfg.output)
+        .map_err(crate::output_args::output_failure)?;
     signals::install();
     if cfg.robot_bin.is_some() {
         signals::watch_children();
@@ -392,7 +392,14 @@ fn run_over<L: CoordinatorLink>(
     let mut rec = dir.recorder(&cfg.scenario, model);
     let mut planner = AgentPlanner::new(model, init.route.clone(), cfg.scenario.robots.count);
     let started = Instant::now();
-    let end = tick_loop(&mut session, model, &mut planner, &mut rec, init.va)?;
+    let end = tick_loop(
+        &mut session,
+        model,
+        &mut planner,
+        &mut rec,
+        &mut dir,
+        init.va,
+    )?;
     let wall = started.elapsed().as_secs_f64();
     let figures = std::mem::take(&mut session.figures);
     let codes = session.finish(end.tick, end.va);
@@ -467,6 +474,7 @@ fn tick_loop<L: CoordinatorLink>(
     model: &Model,
     planner: &mut AgentPlanner,
     rec: &mut Recorder,
+    dir: &mut OutputDir,
     mut va: AgentState,
 ) -> Result<End, Failure> {
     let cfg = s.config();
@@ -494,8 +502,14 @@ fn tick_loop<L: CoordinatorLink>(
         // Recording overlaps the robots' computation.
         let summary = rec.record(model, tick, &s.snapshot(va));
         progress.update(tick, summary.members, summary.deviation);
+        let failures = s.figures.failures.len();
         if let Err(Interrupted) = s.collect(tick, va, t0, rec) {
             break StopReason::Interrupted;
+        }
+        // Every second, and at each member removed (a failure event).
+        let event = s.figures.failures.len() != failures;
+        if let Err(e) = dir.checkpoint_due(rec, event) {
+            tracing::warn!(tick, "metrics.json checkpoint not written: {e}");
         }
         va = planner.step(model, &s.snapshot(va));
         s.advance();
