@@ -147,6 +147,33 @@ left = [f for f in os.listdir("/dev/shm") if f.startswith(f"fpf{os.geteuid()}_{e
 row("coordinator killed (SIGKILL)", "`kill -9` of a `launch.sh` coordinator", f"all 5 robots stopped after {stopped * 1e3:.0f} ms",
     "-", f"robots exit 6; {len(left)} files left in /dev/shm")
 
+# Over Zenoh, the coordinator and the robots in separate network namespaces
+# (scripts/zenoh_netns.sh, root only): robot 2 alone in its namespace.
+def netns(fault):
+    r = subprocess.run([os.path.join(ROOT, "scripts", "zenoh_netns.sh"), "--no-build", "--fault", fault,
+                        "--out", out_dir()], capture_output=True, text=True, timeout=300, env=dict(os.environ, BIN_DIR=B))
+    if r.returncode == 77:
+        return None
+    if r.returncode != 0:
+        sys.exit(f"zenoh_netns.sh --fault {fault} failed: {r.stderr}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+for fault, how in [("kill9", "`kill -9` of robot 2"), ("linkdown", "robot 2's link taken down (`ip link set down`)"),
+                   ("sigstop", "robot 2 stopped (SIGSTOP)")]:
+    z = netns(fault)
+    if z is None:
+        print("network namespaces not available: the zenoh rows are left out", file=sys.stderr)
+        break
+    x = z["failure"]
+    row(f"zenoh: remote robot, {fault}", f"{how}, `zenoh_netns.sh`", f"{x['detect_ms']:.0f} ms", f"{x['reformation_ticks']} ticks",
+        x["cause"])
+else:
+    z = netns("coordinator")
+    stops = z["robot_stops"].values()
+    row("zenoh: coordinator killed (SIGKILL)", "`kill -9` of the coordinator, `zenoh_netns.sh`",
+        f"all 5 robots stopped after {max(s['stopped_ms'] for s in stops)} ms", "-",
+        f"robots exit {sorted({s['exit'] for s in stops})}")
+
 print("| fault | how | detection | re-formation | outcome |")
 print("|---|---|---|---|---|")
 print("\n".join(rows))

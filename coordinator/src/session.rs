@@ -634,8 +634,9 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         let gone: Vec<usize> = (0..self.pending.len())
             .filter(|&id| self.pending[id] && link.process_gone(id, self.roster.pids[id]))
             .collect();
+        let cause = link.gone_cause();
         for &id in &gone {
-            self.fail_pending(id, "process died".into(), n_pending);
+            self.fail_pending(id, cause.into(), n_pending);
         }
         gone.len() as u32
     }
@@ -643,10 +644,11 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
     /// Pending robots whose presence the transport saw end.
     fn find_dead(&mut self, n_pending: &mut usize) -> u32 {
         let dead = self.link().dead_robots();
+        let cause = self.link().gone_cause();
         let mut n = 0;
         for id in dead.into_iter().map(|id| id as usize) {
             if self.pending.get(id).copied().unwrap_or(false) {
-                self.fail_pending(id, "process died".into(), n_pending);
+                self.fail_pending(id, cause.into(), n_pending);
                 n += 1;
             }
         }

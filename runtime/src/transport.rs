@@ -100,6 +100,11 @@ pub trait CoordinatorLink {
     /// Whether the process `pid` that robot `id` said hello from is gone,
     /// where the transport can tell at once (same host); `false` if not known.
     fn process_gone(&self, id: usize, pid: u32) -> bool;
+    /// What [`CoordinatorLink::process_gone`] and
+    /// [`CoordinatorLink::dead_robots`] found, in words (a failure's cause).
+    fn gone_cause(&self) -> &'static str {
+        "process died"
+    }
     /// Removes what dead robots left, so a restarted robot finds its
     /// channels free; how many were cleaned.
     fn clean_dead(&mut self) -> usize;

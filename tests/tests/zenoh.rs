@@ -135,7 +135,10 @@ fn a_killed_remote_robot_is_seen_through_its_token() {
     let m = metrics(&out);
     let f = &m["runtime"]["failures"][0];
     assert_eq!(f["robot"], 2, "{f}");
-    assert_eq!(f["cause"], "process died", "{f}");
+    assert_eq!(
+        f["cause"], "its Zenoh link closed or its lease expired",
+        "{f}"
+    );
     // Seen through the token, not the 10 s deadline.
     assert!(f["detect_ms"].as_f64().unwrap() < 5000.0, "{f}");
     assert_eq!(m["membership"].as_array().map(|a| a.len() >= 2), Some(true));
@@ -164,5 +167,44 @@ fn robots_stop_when_the_zenoh_coordinator_dies() {
         let ran = finish(r, format!("robot {i}"), Duration::from_secs(30));
         ran.expect_code(6);
         assert!(ran.stderr.contains("braking"), "{ran}");
+    }
+}
+
+/// `scripts/zenoh_netns.sh`: the coordinator and the robots in separate
+/// network namespaces (so separate network stacks, as on separate hosts);
+/// `Ok(None)` where namespaces are not available (not root).
+fn netns(fault: &str) -> Option<serde_json::Value> {
+    let r = run(
+        Command::new(root().join("scripts/zenoh_netns.sh"))
+            .args(["--no-build", "--fault", fault])
+            .env("BIN_DIR", bin_dir()),
+        T,
+    );
+    if r.code() == Some(77) {
+        eprintln!(
+            "skipped: network namespaces are not available here ({})",
+            r.stderr.trim()
+        );
+        return None;
+    }
+    r.expect_code(0);
+    let line = r.stdout.lines().last().expect("a JSON line");
+    Some(serde_json::from_str(line).expect("JSON"))
+}
+
+#[test]
+fn across_network_namespaces_the_digest_is_the_reference() {
+    if let Some(row) = netns("none") {
+        assert_eq!(row["digest"], row["reference_digest"], "{row}");
+        assert_eq!(row["complete"], true, "{row}");
+    }
+}
+
+#[test]
+fn across_network_namespaces_a_killed_robot_is_seen_at_once() {
+    if let Some(row) = netns("kill9") {
+        let f = &row["failure"];
+        assert_eq!(f["robot"], 2, "{row}");
+        assert!(f["detect_ms"].as_f64().unwrap() < 1000.0, "{row}");
     }
 }

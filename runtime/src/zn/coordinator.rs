@@ -269,6 +269,10 @@ impl CoordinatorLink for ZenohCoordinator {
             .is_ok_and(|p| p.tokens.get(&(id as u32)).is_some_and(|s| s.is_empty()))
     }
 
+    fn gone_cause(&self) -> &'static str {
+        "its Zenoh link closed or its lease expired"
+    }
+
     fn clean_dead(&mut self) -> usize {
         0
     }
