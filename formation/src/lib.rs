@@ -25,6 +25,7 @@ pub mod agent;
 pub mod design_map;
 pub mod dynamics;
 pub mod faults;
+pub mod feasibility;
 pub mod field;
 pub mod issue;
 pub mod metrics;
@@ -34,6 +35,7 @@ pub mod route;
 pub mod safety;
 pub mod scenario;
 pub mod sim;
+pub mod sweep;
 
 pub use dynamics::{step_robot, step_virtual_agent, AgentState, Model, Snapshot};
 pub use scenario::Scenario;
