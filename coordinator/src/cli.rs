@@ -39,6 +39,9 @@ pub enum Command {
     Run(crate::runtime::RunArgs),
     /// Render a run's figures into OUT_DIR/plots/ (and optionally OUT_DIR/run.mcap).
     Plot(PlotArgs),
+    /// Run every combination of varied scenario values in this process, on
+    /// every core, into OUT/sweep.csv, sweep.json and summary.csv.
+    Sweep(crate::sweep::SweepArgs),
 }
 
 /// Arguments of `plot`.
@@ -183,14 +186,8 @@ fn validate(path: &std::path::Path, format: Format) -> Result<i32, Failure> {
     let s = load_scenario(path)?;
     let warnings: Vec<String> = s
         .compile()
-        .ok()
-        .and_then(|(model, init)| {
-            let r = init.route?;
-            formation::agent::route_warning(&model.route, &r)
-        })
-        .map(|w| format!("virtual_agent.goal: {w}"))
-        .into_iter()
-        .collect();
+        .map(|(model, init)| formation::feasibility::warnings(&s, &model, init.route.as_ref()))
+        .unwrap_or_default();
     if format == Format::Json {
         let v = serde_json::json!({
             "scenario": path.display().to_string(),
@@ -322,6 +319,7 @@ pub fn run(cli: Cli) -> Result<i32, Failure> {
         Command::Validate { scenario, format } => validate(&scenario, format),
         Command::DesignMap(a) => design_map_cmd(a),
         Command::Run(a) => crate::runtime::run(a),
+        Command::Sweep(a) => crate::sweep::sweep(a),
         Command::Plot(a) => {
             let files = plots::render_run(&a.out, &plots::PlotOptions { png: a.png })
                 .map_err(plot_failure)?;
@@ -530,6 +528,7 @@ pub fn main() -> i32 {
     let quiet = match &cli.command {
         Command::Simulate(a) => a.quiet || a.json,
         Command::Run(a) => a.quiet || a.json,
+        Command::Sweep(a) => a.quiet || a.json,
         _ => false,
     };
     init_tracing(if quiet { "warn" } else { "info" });
