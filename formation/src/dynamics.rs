@@ -740,18 +740,26 @@ impl Model {
                     Vector2::new(a[0], a[1]),
                     Vector2::new(b[0], b[1]),
                 )),
-                Obstacle::Polygon { vertices } => {
-                    for k in 0..vertices.len() {
-                        let (a, b) = (vertices[k], vertices[(k + 1) % vertices.len()]);
-                        piece(crate::obstacle::nearest_on_segment(
-                            q,
-                            Vector2::new(a[0], a[1]),
-                            Vector2::new(b[0], b[1]),
-                        ));
+                Obstacle::Polygon { vertices } => edge_pieces(q, vertices, &mut piece),
+                o @ Obstacle::Passage { .. } => {
+                    for block in o.blocks().unwrap_or_default() {
+                        edge_pieces(q, &block, &mut piece);
                     }
                 }
             }
         }
+    }
+}
+
+/// Each edge of the polygon `vertices` as its nearest point to `q`.
+fn edge_pieces(q: Vector2<f64>, vertices: &[[f64; 2]], piece: &mut impl FnMut(Vector2<f64>)) {
+    for k in 0..vertices.len() {
+        let (a, b) = (vertices[k], vertices[(k + 1) % vertices.len()]);
+        piece(crate::obstacle::nearest_on_segment(
+            q,
+            Vector2::new(a[0], a[1]),
+            Vector2::new(b[0], b[1]),
+        ));
     }
 }
 

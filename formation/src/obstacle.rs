@@ -1,4 +1,5 @@
-//! Obstacles: points (the paper's), line segments and closed polygons.
+//! Obstacles: points (the paper's), line segments, closed polygons, and
+//! passages (a straight wall with one gap, which is two rectangles).
 //!
 //! A segment or polygon repels from its *nearest point*, so a wall pushes the
 //! same however it is described (a point-sampled wall pushes in proportion to
@@ -33,7 +34,31 @@ pub enum Obstacle {
         #[serde(deserialize_with = "crate::point::exact_list")]
         vertices: Vec<[f64; 2]>,
     },
+    /// A straight wall of `thickness` along the centre line `from`-`to`
+    /// (its extent), with one gap of width `gap` whose centre lies
+    /// `gap_offset` from the line's midpoint towards `to`. It is exactly
+    /// its two blocks ([`Obstacle::blocks`]): every distance, inside test
+    /// and constraint is that of the two rectangles.
+    Passage {
+        /// One end of the centre line (m).
+        #[serde(deserialize_with = "crate::point::exact")]
+        from: [f64; 2],
+        /// The other end (m).
+        #[serde(deserialize_with = "crate::point::exact")]
+        to: [f64; 2],
+        /// The wall's thickness across the line (m).
+        thickness: f64,
+        /// The gap's width along the line (m).
+        gap: f64,
+        /// The gap centre's distance from the line's midpoint towards `to`
+        /// (m; default 0, a centred gap).
+        #[serde(default)]
+        gap_offset: f64,
+    },
 }
+
+/// A rectangle's four corners, in order round it.
+pub type Block = [[f64; 2]; 4];
 
 /// The nearest point of an obstacle to a query point.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,35 +117,58 @@ impl Obstacle {
                     inside: false,
                 }
             }
-            Obstacle::Polygon { vertices } => {
-                let n = vertices.len();
-                let mut best = Nearest {
-                    point: v(vertices[0]),
-                    distance: f64::INFINITY,
-                    inside: false,
-                };
-                let mut inside = false;
-                for i in 0..n {
-                    let a = v(vertices[i]);
-                    let b = v(vertices[(i + 1) % n]);
-                    let p = nearest_on_segment(q, a, b);
-                    let d = (q - p).norm();
-                    if d < best.distance {
-                        best.point = p;
-                        best.distance = d;
-                    }
-                    // Even-odd crossing test.
-                    if (a.y > q.y) != (b.y > q.y) {
-                        let x = a.x + (q.y - a.y) / (b.y - a.y) * (b.x - a.x);
-                        if q.x < x {
-                            inside = !inside;
-                        }
-                    }
+            Obstacle::Polygon { vertices } => nearest_on_polygon(q, vertices),
+            Obstacle::Passage { .. } => {
+                let [a, b] = self.blocks().unwrap_or_default();
+                let (na, nb) = (nearest_on_polygon(q, &a), nearest_on_polygon(q, &b));
+                if nb.clearance() < na.clearance() {
+                    nb
+                } else {
+                    na
                 }
-                best.inside = inside && best.distance > 0.0;
-                best
             }
         }
+    }
+
+    /// This obstacle as points, segments and polygons: a passage as its two
+    /// blocks, any other type as itself (for drawing).
+    pub fn primitives(&self) -> Vec<Obstacle> {
+        match self.blocks() {
+            Some(blocks) => blocks
+                .iter()
+                .map(|b| Obstacle::Polygon {
+                    vertices: b.to_vec(),
+                })
+                .collect(),
+            None => vec![self.clone()],
+        }
+    }
+
+    /// A passage's two blocks, from `from` to the gap and from the gap to
+    /// `to` (`None` for other types). Exact for axis-aligned walls whose
+    /// numbers are exact in binary: `from = [0, -3], to = [0, 3]` gives
+    /// the corners `[±0.15, -3]`, `[±0.15, -0.5]` of a 0.3 m wall.
+    pub fn blocks(&self) -> Option<[Block; 2]> {
+        let Obstacle::Passage {
+            from,
+            to,
+            thickness,
+            gap,
+            gap_offset,
+        } = self
+        else {
+            return None;
+        };
+        let (a, b) = (v(*from), v(*to));
+        let len = (b - a).norm();
+        let u = (b - a) / len;
+        let n = Vector2::new(-u.y, u.x) * (0.5 * thickness);
+        let mid = 0.5 * len + gap_offset;
+        let block = |s0: f64, s1: f64| -> Block {
+            let (p, q) = (a + u * s0, a + u * s1);
+            [p - n, q - n, q + n, p + n].map(|c| [c.x, c.y])
+        };
+        Some([block(0.0, mid - 0.5 * gap), block(mid + 0.5 * gap, len)])
     }
 
     /// Whether `q` is strictly inside this obstacle (only polygons have an inside).
@@ -128,36 +176,31 @@ impl Obstacle {
         self.nearest(q).inside
     }
 
-    /// The repulsive force of this obstacle on a body at `q`.
+    /// The repulsive force of this obstacle on a body at `q`; a passage's
+    /// is the sum of its blocks' (as if they were two polygons, in order).
     pub fn force(&self, rep: &crate::field::Repulsion, q: Vector2<f64>) -> Vector2<f64> {
-        let n = self.nearest(q);
-        if n.distance == 0.0 {
-            return Vector2::zeros();
+        if let Some([a, b]) = self.blocks() {
+            return piece_force(rep, nearest_on_polygon(q, &a), q)
+                + piece_force(rep, nearest_on_polygon(q, &b), q);
         }
-        if n.inside {
-            // Push out through the nearest edge, at the contact strength.
-            return (n.point - q) * (rep.magnitude(0.0) / n.distance);
-        }
-        if !rep.in_range(n.distance) {
-            return Vector2::zeros();
-        }
-        (q - n.point) * (rep.magnitude(n.distance) / n.distance)
+        piece_force(rep, self.nearest(q), q)
     }
 
     /// The repulsive potential of this obstacle at `q` (outside only; inside,
-    /// the contact value).
+    /// the contact value); a passage's is the sum of its blocks'.
     pub fn potential(&self, rep: &crate::field::Repulsion, q: Vector2<f64>) -> f64 {
-        let n = self.nearest(q);
-        if n.inside {
-            return rep.potential(0.0);
+        if let Some([a, b]) = self.blocks() {
+            return nearest_potential(rep, nearest_on_polygon(q, &a))
+                + nearest_potential(rep, nearest_on_polygon(q, &b));
         }
-        rep.potential(n.distance)
+        nearest_potential(rep, self.nearest(q))
     }
 
     /// Checks the obstacle's numbers; `path` names it in errors.
     pub fn validate(&self, path: &str, issues: &mut Vec<crate::issue::Issue>) {
         use crate::issue::{check_point, Issue};
         match self {
+            Obstacle::Passage { .. } => passage_issues(self, path, issues),
             Obstacle::Point { at } => check_point(&format!("{path}.at"), *at, issues),
             Obstacle::Segment { a, b } => {
                 check_point(&format!("{path}.a"), *a, issues);
@@ -196,6 +239,7 @@ impl Obstacle {
             Obstacle::Point { at } => vec![*at],
             Obstacle::Segment { a, b } => vec![*a, *b],
             Obstacle::Polygon { vertices } => vertices.clone(),
+            Obstacle::Passage { .. } => self.blocks().unwrap_or_default().concat(),
         };
         let mut lo = [f64::INFINITY; 2];
         let mut hi = [f64::NEG_INFINITY; 2];
@@ -206,6 +250,104 @@ impl Obstacle {
             }
         }
         (lo, hi)
+    }
+}
+
+/// The repulsion on a body at `q` from a piece whose nearest point is `n`.
+fn piece_force(rep: &crate::field::Repulsion, n: Nearest, q: Vector2<f64>) -> Vector2<f64> {
+    if n.distance == 0.0 {
+        return Vector2::zeros();
+    }
+    if n.inside {
+        // Push out through the nearest edge, at the contact strength.
+        return (n.point - q) * (rep.magnitude(0.0) / n.distance);
+    }
+    if !rep.in_range(n.distance) {
+        return Vector2::zeros();
+    }
+    (q - n.point) * (rep.magnitude(n.distance) / n.distance)
+}
+
+/// The repulsive potential of a piece whose nearest point is `n`.
+fn nearest_potential(rep: &crate::field::Repulsion, n: Nearest) -> f64 {
+    if n.inside {
+        return rep.potential(0.0);
+    }
+    rep.potential(n.distance)
+}
+
+/// The nearest point of the polygon `vertices` to `q`, and whether `q` is
+/// strictly inside it (even-odd rule).
+fn nearest_on_polygon(q: Vector2<f64>, vertices: &[[f64; 2]]) -> Nearest {
+    let n = vertices.len();
+    let mut best = Nearest {
+        point: v(vertices[0]),
+        distance: f64::INFINITY,
+        inside: false,
+    };
+    let mut inside = false;
+    for i in 0..n {
+        let a = v(vertices[i]);
+        let b = v(vertices[(i + 1) % n]);
+        let p = nearest_on_segment(q, a, b);
+        let d = (q - p).norm();
+        if d < best.distance {
+            best.point = p;
+            best.distance = d;
+        }
+        // Even-odd crossing test.
+        if (a.y > q.y) != (b.y > q.y) {
+            let x = a.x + (q.y - a.y) / (b.y - a.y) * (b.x - a.x);
+            if q.x < x {
+                inside = !inside;
+            }
+        }
+    }
+    best.inside = inside && best.distance > 0.0;
+    best
+}
+
+/// A passage's problems: its numbers, its line, and a gap that leaves
+/// both blocks a positive length.
+fn passage_issues(o: &Obstacle, path: &str, issues: &mut Vec<crate::issue::Issue>) {
+    use crate::issue::{check_point, check_positive, Issue};
+    let Obstacle::Passage {
+        from,
+        to,
+        thickness,
+        gap,
+        gap_offset,
+    } = o
+    else {
+        return;
+    };
+    let before = issues.len();
+    check_point(&format!("{path}.from"), *from, issues);
+    check_point(&format!("{path}.to"), *to, issues);
+    check_positive(&format!("{path}.thickness"), *thickness, issues);
+    check_positive(&format!("{path}.gap"), *gap, issues);
+    if !gap_offset.is_finite() {
+        issues.push(Issue::new(
+            format!("{path}.gap_offset"),
+            format!("must be a finite number, got {gap_offset}"),
+        ));
+    }
+    if issues.len() > before {
+        return;
+    }
+    let len = (v(*to) - v(*from)).norm();
+    if len == 0.0 {
+        issues.push(Issue::new(
+            format!("{path}.to"),
+            format!("the wall's centre line needs two distinct ends, both are {from:?}"),
+        ));
+    } else if gap_offset.abs() + 0.5 * gap >= 0.5 * len {
+        issues.push(Issue::new(
+            format!("{path}.gap"),
+            format!(
+                "the gap (width {gap}, centre {gap_offset} m from the middle) reaches the end of the {len} m wall, so the wall is not one gap between two blocks; narrow the gap, move it towards the middle (gap_offset), or lengthen the wall (from, to)"
+            ),
+        ));
     }
 }
 

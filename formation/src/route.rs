@@ -422,8 +422,8 @@ impl Line {
 struct Shape {
     /// Boundary pieces.
     pieces: Vec<(V, V)>,
-    /// Polygon vertices (empty for points and segments).
-    ring: Vec<V>,
+    /// Polygon rings (none for points and segments, two for a passage).
+    rings: Vec<Vec<V>>,
     /// Bounding box.
     bounds: Aabb,
 }
@@ -476,15 +476,23 @@ impl Aabb {
 
 impl Shape {
     fn new(o: &Obstacle) -> Shape {
-        let (pieces, ring) = match o {
-            Obstacle::Point { at } => (vec![(v2(*at), v2(*at))], Vec::new()),
-            Obstacle::Segment { a, b } => (vec![(v2(*a), v2(*b))], Vec::new()),
-            Obstacle::Polygon { vertices } => {
-                let ring: Vec<V> = vertices.iter().map(|p| v2(*p)).collect();
-                let n = ring.len();
-                let pieces = (0..n).map(|i| (ring[i], ring[(i + 1) % n])).collect();
-                (pieces, ring)
-            }
+        let rings: Vec<Vec<V>> = match o {
+            Obstacle::Point { .. } | Obstacle::Segment { .. } => Vec::new(),
+            Obstacle::Polygon { vertices } => vec![vertices.iter().map(|p| v2(*p)).collect()],
+            Obstacle::Passage { .. } => o
+                .blocks()
+                .unwrap_or_default()
+                .iter()
+                .map(|b| b.iter().map(|p| v2(*p)).collect())
+                .collect(),
+        };
+        let pieces: Vec<(V, V)> = match o {
+            Obstacle::Point { at } => vec![(v2(*at), v2(*at))],
+            Obstacle::Segment { a, b } => vec![(v2(*a), v2(*b))],
+            _ => rings
+                .iter()
+                .flat_map(|r| (0..r.len()).map(|i| (r[i], r[(i + 1) % r.len()])))
+                .collect(),
         };
         let mut bounds = Aabb::EMPTY;
         for &(c, d) in &pieces {
@@ -492,7 +500,7 @@ impl Shape {
         }
         Shape {
             pieces,
-            ring,
+            rings,
             bounds,
         }
     }
@@ -503,7 +511,7 @@ impl Shape {
     }
 
     fn inside(&self, q: V) -> bool {
-        !self.ring.is_empty() && inside_ring(&self.ring, q)
+        self.rings.iter().any(|r| inside_ring(r, q))
     }
 
     /// Whether segment `a`-`b` (box `q`, line `line`) keeps `clearance`
@@ -752,6 +760,11 @@ fn candidates(obstacles: &[Obstacle]) -> Vec<Candidate> {
                 end_fan(&mut out, i, v2(*b), v2(*a));
             }
             Obstacle::Polygon { vertices } => polygon_fans(&mut out, i, vertices),
+            Obstacle::Passage { .. } => {
+                for block in o.blocks().unwrap_or_default() {
+                    polygon_fans(&mut out, i, &block);
+                }
+            }
         }
     }
     out

@@ -601,8 +601,10 @@ pub(crate) fn draw_obstacles<DB: DrawingBackend>(
     obstacles: &[Obstacle],
     view: &View,
 ) -> DrawResult<DB> {
-    for o in obstacles {
-        match o {
+    for o in obstacles.iter().flat_map(Obstacle::primitives) {
+        match &o {
+            // Not among the primitives: drawn as its two polygons.
+            Obstacle::Passage { .. } => {}
             Obstacle::Polygon { vertices } => {
                 let pts: Vec<(f64, f64)> = vertices.iter().map(|v| (v[0], v[1])).collect();
                 let c = clip_polygon(&pts, &view.x, &view.y);
@@ -635,7 +637,7 @@ pub(crate) fn obstacle_legend(obstacles: &[Obstacle]) -> Vec<(Mark, String)> {
     let mut out = Vec::new();
     if obstacles
         .iter()
-        .any(|o| matches!(o, Obstacle::Polygon { .. }))
+        .any(|o| matches!(o, Obstacle::Polygon { .. } | Obstacle::Passage { .. }))
     {
         out.push((Mark::Box(OBSTACLE), "obstacle".to_owned()));
     }

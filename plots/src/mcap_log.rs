@@ -93,8 +93,10 @@ fn sample(a: &[f64; 2], b: &[f64; 2], out: &mut Vec<[f64; 2]>) {
 /// The outlines of `obstacles` as points.
 fn outline_points(obstacles: &[Obstacle]) -> Vec<[f64; 2]> {
     let mut out = Vec::new();
-    for o in obstacles {
-        match o {
+    for o in obstacles.iter().flat_map(Obstacle::primitives) {
+        match &o {
+            // Not among the primitives: sampled as its two polygons.
+            Obstacle::Passage { .. } => {}
             Obstacle::Polygon { vertices } => {
                 for (k, a) in vertices.iter().enumerate() {
                     sample(a, &vertices[(k + 1) % vertices.len()], &mut out);
@@ -124,18 +126,24 @@ fn obstacles_msg(obstacles: &[Obstacle], ns: u64) -> Vec<u8> {
             .string(3, &format!("obstacle/{k}"))
             .msg(4, &timestamp(0))
             .uint(5, 0);
+        let line_loop = |vertices: &[[f64; 2]]| {
+            // LinePrimitive: type LINE_LOOP = 1.
+            let mut line = Msg::new()
+                .uint(1, 1)
+                .msg(2, &identity)
+                .double(3, 0.03)
+                .uint(4, 0);
+            for v in vertices {
+                line = line.msg(5, &pt(v));
+            }
+            line.msg(6, &grey)
+        };
         match o {
-            Obstacle::Polygon { vertices } => {
-                // LinePrimitive: type LINE_LOOP = 1.
-                let mut line = Msg::new()
-                    .uint(1, 1)
-                    .msg(2, &identity)
-                    .double(3, 0.03)
-                    .uint(4, 0);
-                for v in vertices {
-                    line = line.msg(5, &pt(v));
+            Obstacle::Polygon { vertices } => entity = entity.msg(11, &line_loop(vertices)),
+            Obstacle::Passage { .. } => {
+                for block in o.blocks().unwrap_or_default() {
+                    entity = entity.msg(11, &line_loop(&block));
                 }
-                entity = entity.msg(11, &line.msg(6, &grey));
             }
             Obstacle::Segment { a, b } => {
                 // LINE_STRIP = 0.

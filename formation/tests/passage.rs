@@ -1,0 +1,114 @@
+//! The `passage` obstacle is exactly its two blocks: corners, distances,
+//! forces and whole runs equal those of the two polygons.
+
+mod common;
+
+use formation::field::{Repulsion, RepulsionForm};
+use formation::obstacle::{min_clearance, Obstacle};
+use formation::Scenario;
+use nalgebra::Vector2;
+
+fn wall(gap: f64, gap_offset: f64) -> Obstacle {
+    Obstacle::Passage {
+        from: [0.0, -3.0],
+        to: [0.0, 3.0],
+        thickness: 0.3,
+        gap,
+        gap_offset,
+    }
+}
+
+fn passage() -> Scenario {
+    Scenario::load(&common::scenarios_dir().join("passage.toml")).unwrap()
+}
+
+#[test]
+fn the_blocks_are_the_walls_of_the_narrow_passage() {
+    let [a, b] = wall(1.0, 0.0).blocks().unwrap();
+    assert_eq!(
+        a,
+        [[0.15, -3.0], [0.15, -0.5], [-0.15, -0.5], [-0.15, -3.0]]
+    );
+    assert_eq!(b, [[0.15, 0.5], [0.15, 3.0], [-0.15, 3.0], [-0.15, 0.5]]);
+    let [_, up] = wall(0.5, 1.0).blocks().unwrap();
+    assert_eq!(
+        up[0],
+        [0.15, 1.25],
+        "the gap is [0.75, 1.25] above the middle"
+    );
+    assert_eq!(wall(1.0, 0.0).bounds(), ([-0.15, -3.0], [0.15, 3.0]));
+}
+
+#[test]
+fn distances_and_forces_are_those_of_the_two_polygons() {
+    let o = wall(0.8, 0.3);
+    let polys = o.primitives();
+    assert_eq!(polys.len(), 2);
+    let rep = Repulsion {
+        form: RepulsionForm::Exponential,
+        k: 1.0,
+        s: 8.0,
+        cutoff: None,
+    };
+    for i in -20..=20 {
+        for j in -40..=40 {
+            let q = Vector2::new(i as f64 * 0.037, j as f64 * 0.081);
+            let clearance = o.nearest(q).clearance();
+            assert_eq!(clearance, min_clearance(&polys, q), "at {q:?}");
+            assert_eq!(o.contains(q), polys.iter().any(|p| p.contains(q)));
+            let sum = polys[0].force(&rep, q) + polys[1].force(&rep, q);
+            assert_eq!(o.force(&rep, q), sum, "at {q:?}");
+        }
+    }
+}
+
+#[test]
+fn a_run_with_a_passage_is_the_run_with_its_two_polygons() {
+    let mut s = passage();
+    s.max_ticks = 3000;
+    let mut polygons = s.clone();
+    polygons.obstacles = s.obstacles[0].primitives();
+    let (a, b) = (
+        common::run(&s, "passage"),
+        common::run(&polygons, "passage-polys"),
+    );
+    assert_eq!(a.trace_digest, b.trace_digest);
+    assert_eq!(a.route, b.route);
+}
+
+#[test]
+fn bad_passages_name_the_field_and_the_fix() {
+    let issues = |o: Obstacle| {
+        let mut s = passage();
+        s.obstacles = vec![o];
+        s.validate().unwrap_err().to_string()
+    };
+    let wide = issues(wall(6.0, 0.0));
+    assert!(
+        wide.contains("obstacles[0].gap") && wide.contains("narrow the gap"),
+        "{wide}"
+    );
+    let off = issues(wall(1.0, 2.6));
+    assert!(
+        off.contains("obstacles[0].gap") && off.contains("gap_offset"),
+        "{off}"
+    );
+    let neg = issues(wall(-0.1, 0.0));
+    assert!(neg.contains("obstacles[0].gap"), "{neg}");
+    let flat = issues(Obstacle::Passage {
+        from: [1.0, 1.0],
+        to: [1.0, 1.0],
+        thickness: 0.3,
+        gap: 0.5,
+        gap_offset: 0.0,
+    });
+    assert!(flat.contains("obstacles[0].to"), "{flat}");
+    let thin = issues(Obstacle::Passage {
+        from: [0.0, -3.0],
+        to: [0.0, 3.0],
+        thickness: 0.0,
+        gap: 0.5,
+        gap_offset: 0.0,
+    });
+    assert!(thin.contains("obstacles[0].thickness"), "{thin}");
+}
