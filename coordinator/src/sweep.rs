@@ -48,10 +48,13 @@ pub fn parse_axis(s: &str) -> Result<Axis, String> {
         .ok_or_else(|| format!("`{s}` is not PATH=VALUES, e.g. robots.count=3,5,7"))?;
     let path = TreePath::parse(path.trim()).map_err(|e| e.to_string())?;
     let values = if values.contains(':') {
+        // Fifteen significant digits: `0.2:1.6:5` gives 0.9, not the
+        // 0.9000000000000001 of its arithmetic, so the values are the
+        // decimals the user meant and print as such.
         parse_range(values)?
             .values()
             .into_iter()
-            .map(Value::Float)
+            .map(|x| Value::Float(format!("{x:.14e}").parse().unwrap_or(x)))
             .collect()
     } else {
         let items: Vec<&str> = values.split(',').collect();
@@ -444,9 +447,10 @@ mod tests {
             a.values,
             vec![Value::Integer(3), Value::Integer(5), Value::Integer(7)]
         );
-        let r = parse_axis("obstacles[0].gap=0.4:1.6:3").unwrap();
-        assert_eq!(r.values.len(), 3);
-        assert_eq!(r.values[2], Value::Float(1.6));
+        let r = parse_axis("obstacles[0].gap=0.2:1.6:5").unwrap();
+        assert_eq!(r.values.len(), 5);
+        assert_eq!(r.values[2], Value::Float(0.9));
+        assert_eq!(r.values[4], Value::Float(1.6));
         let s = parse_axis("dynamics.safety=on,off").unwrap();
         assert_eq!(s.values[1], Value::String("off".into()));
         assert!(parse_axis("fpf.kv").unwrap_err().contains("PATH=VALUES"));
