@@ -565,6 +565,7 @@ impl Scenario {
         for (k, o) in self.obstacles.iter().enumerate() {
             o.validate(&format!("obstacles[{k}]"), &mut issues);
         }
+        self.gap_issues(&mut issues);
         let obstacles_ok = !issues.iter().any(|i| i.path.starts_with("obstacles"));
         // Virtual agent.
         let va = &self.virtual_agent;
@@ -665,6 +666,23 @@ impl Scenario {
             }
         }
         (issues, fpf)
+    }
+
+    /// A passage whose gap no robot fits through (`2 robots.radius`);
+    /// narrower than the formation can squeeze through is only a warning
+    /// ([`crate::feasibility`]).
+    fn gap_issues(&self, issues: &mut Vec<Issue>) {
+        let width = 2.0 * self.robots.radius;
+        for (k, o) in self.obstacles.iter().enumerate() {
+            if let Obstacle::Passage { gap, .. } = o {
+                if *gap < width {
+                    issues.push(Issue::new(
+                        format!("obstacles[{k}].gap"),
+                        format!("{gap} m is narrower than one robot (2 * robots.radius = {width} m); widen the gap"),
+                    ));
+                }
+            }
+        }
     }
 
     fn route_issues(&self, issues: &mut Vec<Issue>) {

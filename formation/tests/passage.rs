@@ -112,3 +112,29 @@ fn bad_passages_name_the_field_and_the_fix() {
     });
     assert!(thin.contains("obstacles[0].thickness"), "{thin}");
 }
+
+#[test]
+fn a_gap_narrower_than_the_squeeze_warns_and_one_narrower_than_a_robot_is_refused() {
+    let with_gap = |gap: f64| {
+        let mut s = passage();
+        s.obstacles = vec![wall(gap, 0.0)];
+        s
+    };
+    let none = with_gap(1.0);
+    let (model, init) = none.compile().unwrap();
+    let need = formation::feasibility::squeeze_width(&model);
+    assert!(need > 0.4 && need < 1.0, "{need}");
+    assert!(formation::feasibility::warnings(&none, &model, init.route.as_ref()).is_empty());
+    let tight = with_gap(0.9 * need);
+    let (model, init) = tight.compile().unwrap();
+    let w = formation::feasibility::warnings(&tight, &model, init.route.as_ref());
+    assert!(
+        w.len() == 1 && w[0].starts_with("obstacles[0].gap:"),
+        "{w:?}"
+    );
+    let shut = with_gap(0.09).validate().unwrap_err().to_string();
+    assert!(
+        shut.contains("obstacles[0].gap") && shut.contains("narrower than one robot"),
+        "{shut}"
+    );
+}
