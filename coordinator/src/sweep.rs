@@ -39,6 +39,45 @@ pub struct SweepArgs {
     /// Print the per-cell summary as JSON on stdout instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Draw OUT/plots/success_rate, time_to_goal (heat maps over the
+    /// varied paths X and Y, a panel per value of a third) and
+    /// closest_approach_cdf, as SVG and PNG.
+    #[arg(long, value_name = "X,Y", value_parser = parse_plot)]
+    pub plot: Option<(String, String)>,
+}
+
+/// Parses `X,Y`: two varied paths.
+fn parse_plot(s: &str) -> Result<(String, String), String> {
+    match s.split(',').map(str::trim).collect::<Vec<_>>().as_slice() {
+        [x, y] if !x.is_empty() && !y.is_empty() => Ok((x.to_string(), y.to_string())),
+        _ => Err(format!(
+            "`{s}` is not X,Y: two varied paths, e.g. obstacles[0].gap,robots.count"
+        )),
+    }
+}
+
+/// Refuses `--plot` axes that are not varied, before any run.
+fn check_plot(plot: &Option<(String, String)>, plan: &SweepPlan) -> Result<(), Failure> {
+    let Some((x, y)) = plot else { return Ok(()) };
+    let varied: Vec<&str> = plan.axes().iter().map(|a| a.path.as_str()).collect();
+    for p in [x, y] {
+        if !varied.contains(&p.as_str()) {
+            return Err(Failure::new(
+                exit::INVALID_INPUT,
+                anyhow::anyhow!(
+                    "--plot {x},{y}: `{p}` is not varied; give two of the --vary paths: {}",
+                    varied.join(", ")
+                ),
+            ));
+        }
+    }
+    if x == y {
+        return Err(Failure::new(
+            exit::INVALID_INPUT,
+            anyhow::anyhow!("--plot {x},{y}: give two different varied paths"),
+        ));
+    }
+    Ok(())
 }
 
 /// Parses `PATH=VALUES` (VALUES a comma list or `design-map`'s range).
@@ -151,6 +190,7 @@ pub fn sweep(a: SweepArgs) -> Result<i32, Failure> {
         .map_err(|e| Failure::new(exit::INVALID_INPUT, e))?;
     let plan = SweepPlan::new(&text, a.vary.clone(), a.seeds)
         .map_err(|e| Failure::new(exit::INVALID_INPUT, e))?;
+    check_plot(&a.plot, &plan)?;
     claim_dir(&a.out, &spec_json(&base, &plan))?;
     let journal = a.out.join("sweep.jsonl");
     let mut rows = resume(&journal, plan.runs())?;
@@ -191,6 +231,9 @@ pub fn sweep(a: SweepArgs) -> Result<i32, Failure> {
     let wall = start.elapsed().as_secs_f64();
     rows.sort_by_key(|r| r.run);
     write_outputs(&a.out, &plan, &rows)?;
+    if let Some((x, y)) = &a.plot {
+        draw_plots(&a.out, &rows, x, y, a.quiet || a.json)?;
+    }
     let new_runs = rows.len() - done.len();
     report(
         &a,
@@ -208,6 +251,20 @@ pub fn sweep(a: SweepArgs) -> Result<i32, Failure> {
     } else {
         exit::OK
     })
+}
+
+fn draw_plots(out: &Path, rows: &[Row], x: &str, y: &str, quiet: bool) -> Result<(), Failure> {
+    let files = plots::sweep_plots(&out.join("plots"), rows, x, y).map_err(|e| {
+        let code = match e {
+            plots::PlotError::Write { .. } | plots::PlotError::Draw { .. } => exit::OUTPUT,
+            _ => exit::INVALID_INPUT,
+        };
+        Failure::new(code, e)
+    })?;
+    if !quiet {
+        eprintln!("{} figures in {}", files.len(), out.join("plots").display());
+    }
+    Ok(())
 }
 
 /// What this invocation ran, for the summary.

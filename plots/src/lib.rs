@@ -3,7 +3,8 @@
 //! [`render_run`] reads a run's output directory (`scenario.json`,
 //! `trace.csv`, `ticks.csv`, `metrics.json`) and draws the paper's figures
 //! from it into `OUT_DIR/plots/`; [`design_map_plot`] draws the design map
-//! (the paper's Fig. F02); [`write_mcap`] writes `OUT_DIR/run.mcap` for
+//! (the paper's Fig. F02); [`sweep_plots`] draws a sweep's success maps;
+//! [`write_mcap`] writes `OUT_DIR/run.mcap` for
 //! Foxglove and Rerun (protobuf messages with Foxglove's well-known
 //! schemas, see [`write_mcap`]).
 //!
@@ -18,11 +19,13 @@ mod mcap_log;
 mod moments;
 mod proto;
 mod run;
+mod sweep;
 
 pub use design::design_map_plot;
 pub use formation::design_map::Range;
 pub use mcap_log::write_mcap;
 pub use moments::{five_moments, BASELINE_FRACTION, RISE_FRACTION};
+pub use sweep::sweep_plots;
 
 use std::path::{Path, PathBuf};
 

@@ -219,3 +219,57 @@ fn ctrl_c_stops_the_sweep_with_its_rows_written() {
     assert!(n > 0 && n < 200, "{n} rows");
     assert!(r.stdout.contains(&format!("{n}/200 runs recorded")), "{r}");
 }
+
+#[test]
+fn plot_draws_success_maps_over_two_varied_paths() {
+    let d = temp_dir("sweep-plot");
+    let base = passage(&d, 800, 1, 3);
+    let out = d.join("out");
+    let r = coordinator(&[
+        "sweep",
+        s(&base),
+        "--vary",
+        "fpf.gain=2,3",
+        "--vary",
+        "obstacles[0].gap=0.8,1.2",
+        "--vary",
+        "dynamics.safety=on,off",
+        "--out",
+        s(&out),
+        "--plot",
+        "obstacles[0].gap,fpf.gain",
+        "--quiet",
+    ]);
+    r.expect_code(0);
+    for f in ["success_rate", "time_to_goal", "closest_approach_cdf"] {
+        for ext in ["svg", "png"] {
+            let p = out.join("plots").join(format!("{f}.{ext}"));
+            assert!(
+                std::fs::metadata(&p).is_ok_and(|m| m.len() > 1000),
+                "{}",
+                p.display()
+            );
+        }
+    }
+    let svg = std::fs::read_to_string(out.join("plots/success_rate.svg")).unwrap();
+    assert!(
+        svg.contains("dynamics.safety = off"),
+        "a panel per value of the third path"
+    );
+    let r = coordinator(&[
+        "sweep",
+        s(&base),
+        "--vary",
+        "fpf.gain=2",
+        "--out",
+        s(&d.join("o2")),
+        "--plot",
+        "fpf.gain,robots.count",
+    ]);
+    r.expect_code(2);
+    assert!(r.stderr.contains("`robots.count` is not varied"), "{r}");
+    assert!(
+        !d.join("o2").join("sweep.jsonl").exists(),
+        "refused before any run"
+    );
+}
