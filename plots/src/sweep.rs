@@ -76,20 +76,23 @@ struct HeatMap {
     facet: Option<Axis>,
     cells: Vec<Vec<Vec<Cell>>>,
     pooled: Vec<String>,
+    /// The varied paths with one value, `path = value`.
+    fixed: Vec<String>,
     lo: f64,
     hi: f64,
 }
 
 impl HeatMap {
     fn new(rows: &[Row], x: &str, y: &str, measure: Measure) -> HeatMap {
-        let others: Vec<String> = rows
+        let (others, fixed): (Vec<Axis>, Vec<Axis>) = rows
             .first()
             .map(|r| r.values.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>())
             .unwrap_or_default()
             .into_iter()
             .filter(|p| p != x && p != y)
-            .collect();
-        let facet = others.first().map(|p| Axis::of(p, rows));
+            .map(|p| Axis::of(&p, rows))
+            .partition(|a| a.values.len() > 1);
+        let facet = others.first().cloned();
         let (x, y) = (Axis::of(x, rows), Axis::of(y, rows));
         let nf = facet.as_ref().map_or(1, |f| f.values.len());
         let mut runs = vec![vec![vec![Vec::new(); y.values.len()]; x.values.len()]; nf];
@@ -124,7 +127,11 @@ impl HeatMap {
             y,
             facet,
             cells,
-            pooled: others.into_iter().skip(1).collect(),
+            pooled: others.into_iter().skip(1).map(|a| a.path).collect(),
+            fixed: fixed
+                .iter()
+                .map(|a| format!("{} = {}", a.path, a.label(0)))
+                .collect(),
             lo,
             hi,
         }
@@ -135,11 +142,14 @@ impl HeatMap {
             Measure::SuccessRate => "Success rate (reached, no collision)",
             Measure::TimeToGoal => "Median time to goal (s) of the runs that reached it",
         };
-        if self.pooled.is_empty() {
-            what.to_owned()
-        } else {
-            format!("{what}; pooled over {}", self.pooled.join(", "))
+        let mut t = what.to_owned();
+        if !self.fixed.is_empty() {
+            t += &format!(" ({})", self.fixed.join(", "));
         }
+        if !self.pooled.is_empty() {
+            t += &format!("; pooled over {}", self.pooled.join(", "));
+        }
+        t
     }
 
     fn panel<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>, f: usize) -> DrawResult<DB> {
@@ -252,12 +262,17 @@ impl Measure {
 
 const PANEL: (u32, u32) = (420, 380);
 const BAR: u32 = 120;
+const MIN_WIDTH: u32 = 900;
 
 impl Figure for HeatMap {
     fn size(&self) -> (u32, u32) {
         let nf = self.cells.len().min(4) as u32;
         let rows = (self.cells.len() as u32).div_ceil(4);
-        (PANEL.0 * nf + BAR, PANEL.1 * rows + draw::TITLE)
+        // Wide enough for the title over a single panel.
+        (
+            (PANEL.0 * nf + BAR).max(MIN_WIDTH),
+            PANEL.1 * rows + draw::TITLE,
+        )
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
