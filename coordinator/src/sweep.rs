@@ -180,76 +180,105 @@ fn row_line(r: &Row) -> String {
     serde_json::to_string(r).unwrap_or_default()
 }
 
-/// Runs `coordinator sweep`.
-pub fn sweep(a: SweepArgs) -> Result<i32, Failure> {
+/// Reads the base file and builds the plan (exit 2 on bad input).
+fn load_plan(a: &SweepArgs) -> Result<(formation::Scenario, SweepPlan), Failure> {
+    let invalid = |e: anyhow::Error| Failure::new(exit::INVALID_INPUT, e);
     let text = std::fs::read_to_string(&a.scenario)
         .with_context(|| format!("cannot read scenario {}", a.scenario.display()))
-        .map_err(|e| Failure::new(exit::INVALID_INPUT, e))?;
-    let base = formation::Scenario::from_toml(&text)
-        .map_err(|m| anyhow::anyhow!("scenario {} is malformed: {m}", a.scenario.display()))
-        .map_err(|e| Failure::new(exit::INVALID_INPUT, e))?;
+        .map_err(invalid)?;
+    let base = formation::Scenario::from_toml(&text).map_err(|m| {
+        invalid(anyhow::anyhow!(
+            "scenario {} is malformed: {m}",
+            a.scenario.display()
+        ))
+    })?;
     let plan = SweepPlan::new(&text, a.vary.clone(), a.seeds)
         .map_err(|e| Failure::new(exit::INVALID_INPUT, e))?;
     check_plot(&a.plot, &plan)?;
+    Ok((base, plan))
+}
+
+/// Runs `coordinator sweep`.
+pub fn sweep(a: SweepArgs) -> Result<i32, Failure> {
+    let (base, plan) = load_plan(&a)?;
     claim_dir(&a.out, &spec_json(&base, &plan))?;
     let journal = a.out.join("sweep.jsonl");
     let mut rows = resume(&journal, plan.runs())?;
-    let done: std::collections::BTreeSet<usize> = rows.iter().map(|r| r.run).collect();
-    let todo: Vec<usize> = (0..plan.runs()).filter(|r| !done.contains(r)).collect();
-    let mut file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&journal)
-        .map_err(output_failure(&journal))?;
+    let before = rows.len();
     let stop = crate::cli::signals::install();
     let jobs = a
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let mut progress = SweepProgress::new(a.quiet || a.json, plan.runs(), rows.len());
-    let start = Instant::now();
-    let mut ticks = 0u64;
-    let mut write_error = None;
-    run_parallel(
-        &todo,
-        jobs,
-        &|| stop.requested(),
-        &|run| plan.run(run, &|| stop.requested()),
-        &|run, msg| Row::panicked(&plan, run, msg),
-        &mut |row| {
-            ticks += row.ticks.unwrap_or(0);
-            if let Err(e) = writeln!(file, "{}", row_line(&row)).and_then(|_| file.flush()) {
-                write_error.get_or_insert(e);
-            }
-            progress.done(1);
-            rows.push(row);
-        },
-    );
-    progress.finish();
-    if let Some(e) = write_error {
-        return Err(output_failure(&journal)(e));
-    }
-    let wall = start.elapsed().as_secs_f64();
+    let mut progress = SweepProgress::new(a.quiet || a.json, &plan, &rows);
+    let t = execute(&plan, jobs, &journal, &mut rows, &mut progress, &|| {
+        stop.requested()
+    })?;
     rows.sort_by_key(|r| r.run);
     write_outputs(&a.out, &plan, &rows)?;
     if let Some((x, y)) = &a.plot {
         draw_plots(&a.out, &rows, x, y, a.quiet || a.json)?;
     }
-    let new_runs = rows.len() - done.len();
     report(
         &a,
         &plan,
         &rows,
         Throughput {
-            runs: new_runs,
-            ticks,
-            wall,
-            jobs,
+            runs: rows.len() - before,
+            ..t
         },
     );
     Ok(if stop.requested() {
         stop.exit_code()
     } else {
         exit::OK
+    })
+}
+
+/// Runs the plan's runs missing from `rows` on `jobs` threads, appending
+/// each to the journal as it finishes; a failed write stops the sweep.
+fn execute(
+    plan: &SweepPlan,
+    jobs: usize,
+    journal: &Path,
+    rows: &mut Vec<Row>,
+    progress: &mut SweepProgress,
+    interrupted: &(dyn Fn() -> bool + Sync),
+) -> Result<Throughput, Failure> {
+    let done: std::collections::BTreeSet<usize> = rows.iter().map(|r| r.run).collect();
+    let todo: Vec<usize> = (0..plan.runs()).filter(|r| !done.contains(r)).collect();
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(journal)
+        .map_err(output_failure(journal))?;
+    let failed = std::sync::atomic::AtomicBool::new(false);
+    let stop = || interrupted() || failed.load(std::sync::atomic::Ordering::Relaxed);
+    let (start, mut ticks, mut write_error) = (Instant::now(), 0u64, None);
+    run_parallel(
+        &todo,
+        jobs,
+        &stop,
+        &|run| plan.run(run, &stop),
+        &|run, msg| Row::panicked(plan, run, msg),
+        &mut |row| {
+            ticks += row.ticks.unwrap_or(0);
+            if let Err(e) = writeln!(file, "{}", row_line(&row)).and_then(|_| file.flush()) {
+                failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                write_error.get_or_insert(e);
+            }
+            progress.done(&row);
+            rows.push(row);
+        },
+    );
+    progress.finish();
+    if let Some(e) = write_error {
+        return Err(output_failure(journal)(e));
+    }
+    Ok(Throughput {
+        runs: todo.len(),
+        ticks,
+        wall: start.elapsed().as_secs_f64(),
+        jobs,
     })
 }
 
@@ -419,53 +448,80 @@ fn summary_csv(paths: &[&str], cells: &[CellSummary]) -> String {
     s
 }
 
-/// The sweep's progress on stderr: runs done, runs per second, time left;
-/// rewritten in place about 4 times a second on a terminal, a plain line
-/// every 10 s elsewhere (as `simulate`'s progress).
+/// The sweep's progress on stderr: runs and complete cells done, runs
+/// per second, time left at that rate; rewritten in place about 4 times
+/// a second on a terminal, a plain line every 10 s elsewhere (as
+/// `simulate`'s progress).
 struct SweepProgress {
     quiet: bool,
     tty: bool,
     total: usize,
-    before: usize,
-    done: usize,
+    seeds: usize,
+    /// Runs recorded per cell.
+    per_cell: Vec<usize>,
+    cells_done: usize,
+    runs_done: usize,
+    new_runs: usize,
     start: Instant,
     last: Instant,
     drawn: bool,
 }
 
 impl SweepProgress {
-    fn new(quiet: bool, total: usize, before: usize) -> SweepProgress {
+    fn new(quiet: bool, plan: &SweepPlan, rows: &[Row]) -> SweepProgress {
         use std::io::IsTerminal;
         let now = Instant::now();
-        if !quiet && before > 0 {
-            eprintln!("resuming: {before} of {total} runs already recorded");
+        if !quiet && !rows.is_empty() {
+            eprintln!(
+                "resuming: {} of {} runs already recorded",
+                rows.len(),
+                plan.runs()
+            );
         }
-        SweepProgress {
+        let mut p = SweepProgress {
             quiet,
             tty: std::io::stderr().is_terminal(),
-            total,
-            before,
-            done: 0,
+            total: plan.runs(),
+            seeds: plan.seeds() as usize,
+            per_cell: vec![0; plan.cells()],
+            cells_done: 0,
+            runs_done: 0,
+            new_runs: 0,
             start: now,
             last: now,
             drawn: false,
+        };
+        rows.iter().for_each(|r| p.count(r));
+        p
+    }
+
+    fn count(&mut self, row: &Row) {
+        self.runs_done += 1;
+        if let Some(n) = self.per_cell.get_mut(row.cell) {
+            *n += 1;
+            if *n == self.seeds {
+                self.cells_done += 1;
+            }
         }
     }
 
-    fn done(&mut self, n: usize) {
-        self.done += n;
+    fn done(&mut self, row: &Row) {
+        self.count(row);
+        self.new_runs += 1;
         let every = if self.tty { 0.25 } else { 10.0 };
         if self.quiet || self.last.elapsed().as_secs_f64() < every {
             return;
         }
         self.last = Instant::now();
-        let rate = self.done as f64 / self.start.elapsed().as_secs_f64().max(1e-9);
-        let all = self.before + self.done;
-        let left = (self.total - all) as f64 / rate.max(1e-9);
+        let rate = self.new_runs as f64 / self.start.elapsed().as_secs_f64().max(1e-9);
+        let left = (self.total - self.runs_done) as f64 / rate.max(1e-9);
         let line = format!(
-            "runs {all}/{} ({:.0}%), {rate:.2} runs/s, {} left",
+            "runs {}/{} ({:.0}%), cells {}/{}, {rate:.2} runs/s, {} left",
+            self.runs_done,
             self.total,
-            100.0 * all as f64 / self.total.max(1) as f64,
+            100.0 * self.runs_done as f64 / self.total.max(1) as f64,
+            self.cells_done,
+            self.per_cell.len(),
             duration(left)
         );
         if self.tty {
