@@ -474,7 +474,7 @@ impl SweepPlan {
         row.seed = seed;
         let scenario = match Scenario::from_toml(&text) {
             Ok(s) => s,
-            Err(e) => return Some(row.invalid(format!("malformed: {}", e.replace('\n', " ")))),
+            Err(e) => return Some(row.invalid(parse_message(&e))),
         };
         row.scenario_hash = Some(scenario.hash().iter().map(|b| format!("{b:02x}")).collect());
         let (model, init) = match scenario.compile() {
@@ -484,6 +484,28 @@ impl SweepPlan {
         row.warnings = crate::feasibility::warnings(&scenario, &model, init.route.as_ref());
         let m = run_in_memory(&scenario, &mut |_| !stop()).ok()?;
         (m.stop_reason != StopReason::Interrupted.as_str()).then(|| row.finished(&m))
+    }
+}
+
+/// A parser's message on one line, without its line numbers (they count
+/// lines of the generated text, not of the user's file): the reason and
+/// the offending line, e.g. ``malformed: unknown variant `maybe`,
+/// expected `on` or `off` (at `safety = "maybe"`)``.
+fn parse_message(message: &str) -> String {
+    let lines: Vec<&str> = message.lines().map(str::trim).collect();
+    let reason = lines
+        .iter()
+        .rev()
+        .map(|l| l.trim_start_matches(['|', '^', ' ']))
+        .find(|l| !l.is_empty())
+        .unwrap_or("");
+    let source = lines
+        .iter()
+        .filter_map(|l| l.split_once(" | ").map(|(_, src)| src.trim()))
+        .find(|src| !src.is_empty() && !src.starts_with('^'));
+    match source {
+        Some(src) => format!("malformed: {reason} (at `{src}`)"),
+        None => format!("malformed: {reason}"),
     }
 }
 
