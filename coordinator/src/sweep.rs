@@ -448,8 +448,8 @@ fn summary_csv(paths: &[&str], cells: &[CellSummary]) -> String {
     s
 }
 
-/// The sweep's progress on stderr: runs and complete cells done, runs
-/// per second, time left at that rate; rewritten in place about 4 times
+/// The sweep's progress on stderr: complete cells and runs done, each
+/// per second, and the time left at the runs' rate; rewritten in place about 4 times
 /// a second on a terminal, a plain line every 10 s elsewhere (as
 /// `simulate`'s progress).
 struct SweepProgress {
@@ -460,6 +460,8 @@ struct SweepProgress {
     /// Runs recorded per cell.
     per_cell: Vec<usize>,
     cells_done: usize,
+    /// Cells completed by this invocation.
+    new_cells: usize,
     runs_done: usize,
     new_runs: usize,
     start: Instant,
@@ -485,6 +487,7 @@ impl SweepProgress {
             seeds: plan.seeds() as usize,
             per_cell: vec![0; plan.cells()],
             cells_done: 0,
+            new_cells: 0,
             runs_done: 0,
             new_runs: 0,
             start: now,
@@ -492,6 +495,7 @@ impl SweepProgress {
             drawn: false,
         };
         rows.iter().for_each(|r| p.count(r));
+        p.new_cells = 0;
         p
     }
 
@@ -501,6 +505,7 @@ impl SweepProgress {
             *n += 1;
             if *n == self.seeds {
                 self.cells_done += 1;
+                self.new_cells += 1;
             }
         }
     }
@@ -513,15 +518,17 @@ impl SweepProgress {
             return;
         }
         self.last = Instant::now();
-        let rate = self.new_runs as f64 / self.start.elapsed().as_secs_f64().max(1e-9);
+        let secs = self.start.elapsed().as_secs_f64().max(1e-9);
+        let rate = self.new_runs as f64 / secs;
         let left = (self.total - self.runs_done) as f64 / rate.max(1e-9);
         let line = format!(
-            "runs {}/{} ({:.0}%), cells {}/{}, {rate:.2} runs/s, {} left",
+            "cells {}/{} ({:.2}/s), runs {}/{} ({:.0}%, {rate:.2}/s), {} left",
+            self.cells_done,
+            self.per_cell.len(),
+            self.new_cells as f64 / secs,
             self.runs_done,
             self.total,
             100.0 * self.runs_done as f64 / self.total.max(1) as f64,
-            self.cells_done,
-            self.per_cell.len(),
             duration(left)
         );
         if self.tty {
