@@ -39,6 +39,10 @@ pub struct SweepArgs {
     /// Print the per-cell summary as JSON on stdout instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Also write every run's outputs and figures into OUT/runs/RUN/, as
+    /// `simulate` does (slow: seconds per run).
+    #[arg(long)]
+    pub figures: bool,
     /// Draw OUT/plots/success_rate, time_to_goal (heat maps over the
     /// varied paths X and Y, a panel per value of a third) and
     /// closest_approach_cdf, as SVG and PNG.
@@ -210,9 +214,16 @@ pub fn sweep(a: SweepArgs) -> Result<i32, Failure> {
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let mut progress = SweepProgress::new(a.quiet || a.json, &plan, &rows);
-    let t = execute(&plan, jobs, &journal, &mut rows, &mut progress, &|| {
-        stop.requested()
-    })?;
+    let figures = a.figures.then_some(a.out.as_path());
+    let t = execute(
+        &plan,
+        jobs,
+        &journal,
+        &mut rows,
+        &mut progress,
+        figures,
+        &|| stop.requested(),
+    )?;
     rows.sort_by_key(|r| r.run);
     write_outputs(&a.out, &plan, &rows)?;
     if let Some((x, y)) = &a.plot {
@@ -242,6 +253,7 @@ fn execute(
     journal: &Path,
     rows: &mut Vec<Row>,
     progress: &mut SweepProgress,
+    figures: Option<&Path>,
     interrupted: &(dyn Fn() -> bool + Sync),
 ) -> Result<Throughput, Failure> {
     let done: std::collections::BTreeSet<usize> = rows.iter().map(|r| r.run).collect();
@@ -258,7 +270,12 @@ fn execute(
         &todo,
         jobs,
         &stop,
-        &|run| plan.run(run, &stop),
+        &|run| match figures {
+            None => plan.run(run, &stop),
+            Some(out) => plan.run_with(run, &|s| {
+                run_with_figures(s, &out.join("runs").join(run.to_string()), &stop)
+            }),
+        },
         &|run, msg| Row::panicked(plan, run, msg),
         &mut |row| {
             ticks += row.ticks.unwrap_or(0);
@@ -346,6 +363,26 @@ fn report(a: &SweepArgs, plan: &SweepPlan, rows: &[Row], t: Throughput) {
         rate(t.ticks as f64)
     );
     println!("  outputs in {}", a.out.display());
+}
+
+/// One run through `simulate`'s path (its files in `dir`) and its figures;
+/// a failure to write them leaves the run out, with a warning.
+fn run_with_figures(
+    s: &formation::Scenario,
+    dir: &Path,
+    stop: &(dyn Fn() -> bool + Sync),
+) -> Option<formation::metrics::Metrics> {
+    let opts = formation::sim::OutputOptions::default();
+    match formation::sim::simulate(s, dir, opts, &|| stop()) {
+        Ok(m) => {
+            crate::cli::after_run_outputs(dir, true, true);
+            Some(m)
+        }
+        Err(e) => {
+            eprintln!("warning: {}: {e}", dir.display());
+            None
+        }
+    }
 }
 
 /// Writes `sweep.csv`, `sweep.json` and `summary.csv` from every row.

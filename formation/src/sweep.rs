@@ -463,8 +463,19 @@ impl SweepPlan {
         Ok((text, seed))
     }
 
-    /// Runs run `run` to its end (`None` if `stop` ended it first).
+    /// Runs run `run` to its end in memory (`None` if `stop` ended it
+    /// first).
     pub fn run(&self, run: usize, stop: &(dyn Fn() -> bool + Sync)) -> Option<Row> {
+        self.run_with(run, &|s| run_in_memory(s, &mut |_| !stop()).ok())
+    }
+
+    /// [`SweepPlan::run`] with `simulate` running the valid scenario (to
+    /// write its files as well, say); `None` from it leaves the run out.
+    pub fn run_with(
+        &self,
+        run: usize,
+        simulate: &dyn Fn(&Scenario) -> Option<Metrics>,
+    ) -> Option<Row> {
         let id = self.run_id(run);
         let mut row = Row::new(&id, self.values_json(&id));
         let (text, seed) = match self.scenario_text(&id) {
@@ -482,7 +493,7 @@ impl SweepPlan {
             Err(issues) => return Some(row.invalid(issues_text(&issues))),
         };
         row.warnings = crate::feasibility::warnings(&scenario, &model, init.route.as_ref());
-        let m = run_in_memory(&scenario, &mut |_| !stop()).ok()?;
+        let m = simulate(&scenario)?;
         (m.stop_reason != StopReason::Interrupted.as_str()).then(|| row.finished(&m))
     }
 }

@@ -273,3 +273,26 @@ fn plot_draws_success_maps_over_two_varied_paths() {
         "refused before any run"
     );
 }
+
+#[test]
+fn figures_on_request_are_each_runs_simulate_outputs() {
+    let d = temp_dir("sweep-fig");
+    let base = passage(&d, 300, 1, 3);
+    let out = d.join("out");
+    let r = coordinator(&[
+        "sweep",
+        s(&base),
+        "--vary",
+        "fpf.gain=3",
+        "--out",
+        s(&out),
+        "--figures",
+        "--quiet",
+    ]);
+    r.expect_code(0);
+    let row = &rows(&out)[0];
+    let m = metrics(&out.join("runs/0"));
+    assert_eq!(row["trace_digest"], m["trace_digest"]);
+    assert!(out.join("runs/0/plots/trajectories.svg").is_file());
+    assert!(out.join("runs/0/trace.csv").is_file());
+}
