@@ -1,6 +1,6 @@
 //! The coordinator: plans the virtual agent, runs the lock-step tick loop
 //! over a transport (iceoryx2 on one host), and is the user's command-line
-//! entry point (`simulate`, `validate`, `design-map`, `run`, `plot`).
+//! entry point (`simulate`, `validate`, `design-map`, `run`, `plot`, `sweep`).
 //!
 //! Where things live:
 //! * [`cli`]: parsing and dispatch; [`failure`]: errors with exit codes;
@@ -9,6 +9,7 @@
 //! * [`admission`]: the checks every report passes (pure);
 //! * [`supervisor`]: the robot processes a run spawned;
 //! * [`run_metrics`]: the runtime figures in `metrics.json`.
+//! * [`sweep`]: `coordinator sweep`, many reference runs over a grid of values.
 
 pub mod admission;
 pub mod cli;
@@ -21,3 +22,4 @@ pub mod runtime;
 pub mod session;
 pub mod signals;
 pub mod supervisor;
+pub mod sweep;
