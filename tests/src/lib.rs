@@ -174,6 +174,26 @@ pub fn metrics(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&text).expect("metrics.json is JSON")
 }
 
+/// The metrics of `coordinator simulate` of a scenario with a fault plan
+/// (`--kill`/`--restart` arguments), without a trace.
+pub fn reference_metrics(scenario: &Path, faults: &[&str]) -> serde_json::Value {
+    let out = temp_dir("fref");
+    run(
+        Command::new(bin("coordinator"))
+            .arg("simulate")
+            .arg(scenario)
+            .arg("--out")
+            .arg(&out)
+            .arg("--no-trace")
+            .args(faults),
+        Duration::from_secs(180),
+    )
+    .expect_code(0);
+    let m = metrics(&out);
+    let _ = std::fs::remove_dir_all(&out);
+    m
+}
+
 /// The reference digest of a scenario from `coordinator simulate`.
 pub fn reference_digest(scenario: &Path) -> String {
     let out = temp_dir("ref");

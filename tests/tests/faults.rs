@@ -10,16 +10,7 @@ use std::time::{Duration, Instant};
 const T: Duration = Duration::from_secs(180);
 
 fn reference(scenario: &Path, faults: &[&str]) -> serde_json::Value {
-    let out = temp_dir("fref");
-    let mut c = Command::new(bin("coordinator"));
-    c.arg("simulate")
-        .arg(scenario)
-        .arg("--out")
-        .arg(&out)
-        .arg("--no-trace")
-        .args(faults);
-    run(&mut c, T).expect_code(0);
-    metrics(&out)
+    reference_metrics(scenario, faults)
 }
 
 fn spawn_run(scenario: &Path, faults: &[&str], tag: &str) -> (serde_json::Value, ipc_types::RunId) {

@@ -106,28 +106,21 @@ fn launch_script_reads_the_robot_count_from_any_toml_form() {
     std::fs::write(&sc, format!("{head}\n[fpf]{rest}")).unwrap();
     let out = dir.join("out");
     let rid = run_id("inl");
-    let r = run(
-        Command::new(root().join("scripts/launch.sh"))
-            .arg(&sc)
-            .arg(&out)
-            .env("RUN_ID", rid.as_str())
-            .env("BIN_DIR", bin_dir())
-            .env("COORDINATOR_ARGS", "--no-plots"),
-        T,
-    );
-    r.expect_code(0);
+    let launch = || {
+        run(
+            Command::new(root().join("scripts/launch.sh"))
+                .arg(&sc)
+                .arg(&out)
+                .env("RUN_ID", rid.as_str())
+                .env("BIN_DIR", bin_dir())
+                .env("COORDINATOR_ARGS", "--no-plots"),
+            T,
+        )
+    };
+    launch().expect_code(0);
     // Rerunnable into the same directory (its own pids.json and the run's
     // files are replaced).
-    let again = run(
-        Command::new(root().join("scripts/launch.sh"))
-            .arg(&sc)
-            .arg(&out)
-            .env("RUN_ID", rid.as_str())
-            .env("BIN_DIR", bin_dir())
-            .env("COORDINATOR_ARGS", "--no-plots"),
-        T,
-    );
-    again.expect_code(0);
+    launch().expect_code(0);
     let m = metrics(&out);
     assert_eq!(m["robots"], 5);
     assert_eq!(

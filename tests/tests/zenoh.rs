@@ -20,28 +20,29 @@ fn endpoint() -> String {
     format!("tcp/127.0.0.1:{}", free_port())
 }
 
-fn zenoh_run(scenario: &std::path::Path, out: &std::path::Path, listen: &str) -> Command {
+/// `coordinator run` over Zenoh, listening on `listen`, as run `run`.
+fn zenoh_run_as(
+    scenario: &std::path::Path,
+    out: &std::path::Path,
+    listen: &str,
+    run: &str,
+) -> Command {
     let mut c = Command::new(bin("coordinator"));
     c.arg("run")
         .arg(scenario)
         .arg("--out")
         .arg(out)
         .args(["--transport", "zenoh", "--listen", listen])
-        .args(["--run-id", run_id("zn").as_str(), "--no-plots"]);
+        .args(["--run-id", run, "--no-plots"]);
     c
 }
 
+fn zenoh_run(scenario: &std::path::Path, out: &std::path::Path, listen: &str) -> Command {
+    zenoh_run_as(scenario, out, listen, run_id("zn").as_str())
+}
+
 fn simulate(scenario: &std::path::Path, faults: &[&str]) -> serde_json::Value {
-    let out = temp_dir("zref");
-    let mut c = Command::new(bin("coordinator"));
-    c.arg("simulate")
-        .arg(scenario)
-        .arg("--out")
-        .arg(&out)
-        .arg("--no-trace")
-        .args(faults);
-    run(&mut c, T).expect_code(0);
-    metrics(&out)
+    reference_metrics(scenario, faults)
 }
 
 #[test]
@@ -109,20 +110,8 @@ fn a_killed_remote_robot_is_seen_through_its_token() {
     let out = temp_dir("zn-kill");
     let listen = endpoint();
     let rid = run_id("znk");
-    let mut c = Command::new(bin("coordinator"));
-    c.arg("run")
-        .arg(&sc)
-        .arg("--out")
-        .arg(&out)
-        .args(["--transport", "zenoh", "--listen", &listen])
-        .args([
-            "--run-id",
-            rid.as_str(),
-            "--no-plots",
-            "--deadline-ms",
-            "10000",
-        ]);
-    let coord = start(&mut c);
+    let coord =
+        start(zenoh_run_as(&sc, &out, &listen, rid.as_str()).args(["--deadline-ms", "10000"]));
     let mut robots: Vec<Child> = (0..5).map(|i| robot(rid.as_str(), i, &listen)).collect();
     // Let the run get going, then kill robot 2 without warning.
     wait_running(&out);
@@ -151,14 +140,7 @@ fn robots_stop_when_the_zenoh_coordinator_dies() {
     let out = temp_dir("zn-cd");
     let listen = endpoint();
     let rid = run_id("zncd");
-    let mut c = Command::new(bin("coordinator"));
-    c.arg("run")
-        .arg(&sc)
-        .arg("--out")
-        .arg(&out)
-        .args(["--transport", "zenoh", "--listen", &listen])
-        .args(["--run-id", rid.as_str(), "--no-plots", "--quiet"]);
-    let mut coord = start(&mut c);
+    let mut coord = start(zenoh_run_as(&sc, &out, &listen, rid.as_str()).arg("--quiet"));
     let robots: Vec<Child> = (0..5).map(|i| robot(rid.as_str(), i, &listen)).collect();
     wait_running(&out);
     let _ = coord.kill();
@@ -206,5 +188,16 @@ fn across_network_namespaces_a_killed_robot_is_seen_at_once() {
         let f = &row["failure"];
         assert_eq!(f["robot"], 2, "{row}");
         assert!(f["detect_ms"].as_f64().unwrap() < 1000.0, "{row}");
+    }
+}
+
+#[test]
+fn across_network_namespaces_a_cut_link_is_seen_at_the_lease() {
+    if let Some(row) = netns("linkdown") {
+        let f = &row["failure"];
+        assert_eq!(f["robot"], 2, "{row}");
+        // The lease is 1 s, the deadline 5 s: the lease comes first.
+        let ms = f["detect_ms"].as_f64().unwrap();
+        assert!((500.0..4000.0).contains(&ms), "{row}");
     }
 }
