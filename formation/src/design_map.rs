@@ -32,8 +32,21 @@ pub enum DesignMapError {
     #[error("radius = {0} must be a finite number > 0")]
     BadRadius(f64),
     /// The sign change was not found within the search range.
-    #[error("no root of the design equation below Rs = {0} (varsigma too close to 1)")]
+    #[error("no root of the design equation below Rs = {0}: varsigma is too close to 1 (the ring of minima lies beyond the design map)")]
     NoBracket(f64),
+    /// The equation is not finite, or already positive, at the smallest
+    /// `Rs` searched: the ring of minima is narrower than the map holds.
+    #[error("kv = {kv}, varsigma = {varsigma}: the ring of minima lies below Rs = {rs:e} (the design equation {why} there); choose a smaller varsigma or kv")]
+    TooLarge {
+        /// Kv.
+        kv: f64,
+        /// varsigma.
+        varsigma: f64,
+        /// The smallest scaled radius searched.
+        rs: f64,
+        /// What the equation does there.
+        why: &'static str,
+    },
 }
 
 /// The left-hand side of the design equation, `g(Rs)`.
@@ -67,8 +80,22 @@ pub fn scaled_radius(kv: f64, varsigma: f64) -> Result<f64, DesignMapError> {
     let g = |r: f64| design_equation(kv, varsigma, r);
     // Walk up in small geometric steps so the first sign change is found.
     let mut lo = 1e-6;
-    if g(lo) >= 0.0 {
-        return Err(DesignMapError::CentreNotMaximum(kv * varsigma * varsigma));
+    // kv varsigma^2 > 1 makes g negative near 0 in exact arithmetic: a
+    // value that is not, at the smallest Rs searched, means the root lies
+    // below it (or the terms overflow).
+    let at_lo = g(lo);
+    if at_lo.is_nan() || at_lo >= 0.0 {
+        let why = if at_lo.is_finite() {
+            "is already positive"
+        } else {
+            "overflows"
+        };
+        return Err(DesignMapError::TooLarge {
+            kv,
+            varsigma,
+            rs: lo,
+            why,
+        });
     }
     let limit = 300.0;
     let mut hi = lo;
@@ -77,7 +104,16 @@ pub fn scaled_radius(kv: f64, varsigma: f64) -> Result<f64, DesignMapError> {
         if hi > limit {
             return Err(DesignMapError::NoBracket(limit));
         }
-        if g(hi) > 0.0 {
+        let at_hi = g(hi);
+        if !at_hi.is_finite() {
+            return Err(DesignMapError::TooLarge {
+                kv,
+                varsigma,
+                rs: hi,
+                why: "overflows",
+            });
+        }
+        if at_hi > 0.0 {
             break;
         }
         lo = hi;
@@ -232,5 +268,16 @@ mod tests {
             gain: 1.0,
         };
         assert!(p.radial_force(1.3 - 1e-6) > 0.0 && p.radial_force(1.3 + 1e-6) < 0.0);
+    }
+
+    #[test]
+    fn a_huge_varsigma_is_called_too_large_not_too_close_to_one() {
+        for v in [1e308, 1e200] {
+            let e = scaled_radius(2.0, v).unwrap_err();
+            assert!(matches!(e, DesignMapError::TooLarge { .. }), "{v}: {e}");
+            assert!(e.to_string().contains("smaller varsigma"), "{e}");
+        }
+        let e = scaled_radius(2.0, 1.0 + 1e-12).unwrap_err();
+        assert!(e.to_string().contains("too close to 1"), "{e}");
     }
 }

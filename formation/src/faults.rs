@@ -150,7 +150,8 @@ impl FaultPlan {
                 }
                 (Some((_, k, false)), true) if tick <= k + 1 => {
                     return Err(format!(
-                        "--restart {e}: must come after tick {} (the robot is killed at {k})",
+                        "--restart {e}: must be at tick {} or later (the robot is killed at tick {k} and leaves the membership at tick {})",
+                        k + 2,
                         k + 1
                     ))
                 }
@@ -161,7 +162,8 @@ impl FaultPlan {
                 }
                 (Some((_, r, true)), false) if tick <= r => {
                     return Err(format!(
-                        "--kill {e}: must come after tick {r} (the robot is restarted at {r})"
+                        "--kill {e}: must be at tick {} or later (the robot is restarted at tick {r})",
+                        r + 1
                     ))
                 }
                 _ => {}
@@ -287,11 +289,11 @@ mod tests {
         );
         refused(
             &[("kill", 1, 10), ("restart", 1, 12), ("kill", 1, 12)],
-            "must come after tick 12",
+            "must be at tick 13 or later",
         );
         refused(
             &[("kill", 1, 10), ("restart", 1, 11)],
-            "must come after tick 11",
+            "must be at tick 12 or later (the robot is killed at tick 10",
         );
         refused(&[("restart", 1, 5), ("kill", 1, 10)], "not killed before");
         refused(

@@ -34,7 +34,7 @@ pub struct Args {
     #[arg(long)]
     pub run_id: String,
     /// This robot's id, 0-based, below the scenario's robot count.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = robot_id)]
     pub id: u32,
     /// The scenario this robot expects; refused (exit 3) if the coordinator announces another.
     #[arg(long)]
@@ -59,6 +59,18 @@ pub struct Args {
 }
 
 use ipc_types::common::{hex, positive_seconds};
+
+/// Parses `--id`: a robot id is 0, 1, 2, ... (a negative one is named as
+/// such rather than taken for an unknown flag).
+fn robot_id(s: &str) -> Result<u32, String> {
+    match s.parse::<i64>() {
+        Ok(v) if v < 0 => Err(format!(
+            "`{v}` is not a robot id: ids count from 0 (0, 1, 2, ... below the scenario's robot count)"
+        )),
+        Ok(v) => u32::try_from(v).map_err(|_| format!("`{v}` is too large for a robot id")),
+        Err(_) => Err(format!("`{s}` is not a robot id: give a number 0, 1, 2, ...")),
+    }
+}
 
 /// Why a robot stopped with a non-zero exit code.
 #[derive(Debug, thiserror::Error)]

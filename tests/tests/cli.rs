@@ -424,3 +424,33 @@ fn an_interrupted_run_skips_the_figures() {
     );
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// Error texts that used to mislead (#16 item 12): each names what is
+/// wrong and what to give instead.
+#[test]
+fn misleading_error_texts_now_say_what_to_give() {
+    let sc = scenario("self_organize_5.toml");
+    let out = temp_dir("texts");
+    let r = coordinator(&[
+        "simulate",
+        sc.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--kill",
+        "1@800",
+        "--restart",
+        "1@801",
+    ]);
+    r.expect_code(2);
+    assert!(r.stderr.contains("must be at tick 802 or later"), "{r}");
+    let r = coordinator(&["design-map", "--kv", "2", "--varsigma", "1e308"]);
+    r.expect_code(2);
+    assert!(r.stderr.contains("choose a smaller varsigma"), "{r}");
+    assert!(!r.stderr.contains("too close to 1"), "{r}");
+    let r = run(
+        Command::new(bin("robot-agent")).args(["--run-id", "x", "--id", "-1"]),
+        Duration::from_secs(10),
+    );
+    r.expect_code(2);
+    assert!(r.stderr.contains("`-1` is not a robot id"), "{r}");
+}
