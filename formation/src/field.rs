@@ -35,7 +35,7 @@ fn one() -> f64 {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FpfParamError {
     /// A parameter is NaN or infinite.
-    #[error("fpf.{name} = {value} is not a finite number")]
+    #[error("must be a finite number, got {value}")]
     NotFinite {
         /// Parameter name.
         name: &'static str,
@@ -43,7 +43,7 @@ pub enum FpfParamError {
         value: f64,
     },
     /// A spread or gain is not positive.
-    #[error("fpf.{name} = {value} must be > 0")]
+    #[error("must be > 0, got {value}")]
     NotPositive {
         /// Parameter name.
         name: &'static str,
@@ -51,11 +51,11 @@ pub enum FpfParamError {
         value: f64,
     },
     /// `Kv <= 1`: the field at infinity is not below its centre.
-    #[error("fpf.kv = {0} must be > 1 (the paper's condition U(inf) = 2 - Kv < U(0) = 1)")]
+    #[error("must be > 1, got {0} (the paper's condition U(inf) = 2 - Kv < U(0) = 1)")]
     KvTooSmall(f64),
     /// `s1^2 >= Kv s2^2`: the centre is not a maximum.
     #[error(
-        "fpf: s1^2 = {s1sq} must be < kv * s2^2 = {kvs2sq} (otherwise the centre is not a maximum)"
+        "s1^2 = {s1sq} must be < kv * s2^2 = {kvs2sq} (otherwise the centre is not a maximum)"
     )]
     CentreNotMaximum {
         /// `s1^2`.
@@ -64,8 +64,24 @@ pub enum FpfParamError {
         kvs2sq: f64,
     },
     /// `varsigma = s2/s1 <= 1`: no ring of minima.
-    #[error("fpf: varsigma = s2/s1 = {0} must be > 1 for a ring of minima to exist (raise s2 or lower s1)")]
+    #[error(
+        "varsigma = s2/s1 = {0} must be > 1 for a ring of minima to exist (raise s2 or lower s1)"
+    )]
     VarsigmaTooSmall(f64),
+}
+
+impl FpfParamError {
+    /// The scenario field the problem belongs to (`fpf.kv`, `fpf.s1`, ...,
+    /// or `fpf` for a condition between several).
+    pub fn path(&self) -> String {
+        match self {
+            FpfParamError::NotFinite { name, .. } | FpfParamError::NotPositive { name, .. } => {
+                format!("fpf.{name}")
+            }
+            FpfParamError::KvTooSmall(_) => "fpf.kv".into(),
+            _ => "fpf".into(),
+        }
+    }
 }
 
 impl FpfParams {
@@ -383,7 +399,16 @@ mod tests {
         ));
         let mut p = FpfParams::PAPER;
         p.s1 = f64::NAN;
-        assert!(p.validate().unwrap_err().to_string().contains("fpf.s1"));
+        let e = p.validate().unwrap_err();
+        assert_eq!(e.path(), "fpf.s1");
+        assert!(e.to_string().contains("finite"), "{e}");
+        let mut p = FpfParams::PAPER;
+        p.gain = -3.0;
+        let e = p.validate().unwrap_err();
+        assert_eq!(
+            (e.path(), e.to_string()),
+            ("fpf.gain".into(), "must be > 0, got -3".into())
+        );
         let p = FpfParams {
             kv: 1.5,
             s1: 3.0,

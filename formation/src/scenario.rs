@@ -528,20 +528,7 @@ impl Scenario {
             Ok(p) => match p.validate() {
                 Ok(()) => Some(p),
                 Err(e) => {
-                    let text = e.to_string();
-                    let path = text
-                        .split(&[' ', ':'][..])
-                        .next()
-                        .unwrap_or("fpf")
-                        .to_string();
-                    issues.push(Issue::new(
-                        if path.starts_with("fpf") {
-                            path
-                        } else {
-                            "fpf".into()
-                        },
-                        text,
-                    ));
+                    issues.push(Issue::new(e.path(), e.to_string()));
                     None
                 }
             },
@@ -550,7 +537,7 @@ impl Scenario {
                 None
             }
         };
-        check_non_negative("fpf.gain", self.fpf.gain, &mut issues);
+        // fpf.gain is checked with the other field parameters (> 0).
         self.repulsion
             .robot
             .validate("repulsion.robot", &mut issues);
