@@ -196,23 +196,10 @@ pub fn reference_metrics(scenario: &Path, faults: &[&str]) -> serde_json::Value 
 
 /// The reference digest of a scenario from `coordinator simulate`.
 pub fn reference_digest(scenario: &Path) -> String {
-    let out = temp_dir("ref");
-    run(
-        Command::new(bin("coordinator"))
-            .arg("simulate")
-            .arg(scenario)
-            .arg("--out")
-            .arg(&out)
-            .arg("--no-trace"),
-        Duration::from_secs(120),
-    )
-    .expect_code(0);
-    let d = metrics(&out)["trace_digest"]
+    reference_metrics(scenario, &[])["trace_digest"]
         .as_str()
         .expect("digest")
-        .to_string();
-    let _ = std::fs::remove_dir_all(&out);
-    d
+        .to_string()
 }
 
 /// Asserts that nothing of the run is left in /dev/shm or its root path,
