@@ -122,6 +122,7 @@ fn load_reports_the_file() {
         Scenario::load(&dir.join("missing.toml")),
         Err(ScenarioError::Io { .. })
     ));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -57,13 +57,91 @@ pub fn run_id(tag: &str) -> RunId {
     RunId::parse(&format!("e{tag}{:x}{n:x}", std::process::id() & 0xffffff)).expect("valid run id")
 }
 
+/// A fresh temporary directory, removed when dropped. A test that panics
+/// keeps its directory and prints where it is, so a failure can be read.
+#[derive(Debug)]
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    /// The directory's path.
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TempDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for TempDir {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("kept for a look: {}", self.0.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// A file inside a [`TempDir`] of its own, removed with it.
+#[derive(Debug)]
+pub struct TempFile {
+    path: PathBuf,
+    _dir: TempDir,
+}
+
+impl TempFile {
+    /// A path `name` inside a fresh temporary directory (the file is not created).
+    pub fn new(tag: &str, name: &str) -> Self {
+        let dir = temp_dir(tag);
+        TempFile {
+            path: dir.join(name),
+            _dir: dir,
+        }
+    }
+}
+
+impl std::ops::Deref for TempFile {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl AsRef<Path> for TempFile {
+    fn as_ref(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for TempFile {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.path.as_os_str()
+    }
+}
+
 /// A fresh temporary directory.
-pub fn temp_dir(tag: &str) -> PathBuf {
+pub fn temp_dir(tag: &str) -> TempDir {
     let n = COUNTER.fetch_add(1, Ordering::SeqCst);
     let d = std::env::temp_dir().join(format!("fpf-e2e-{}-{tag}-{n}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).expect("temp dir");
-    d
+    TempDir(d)
 }
 
 /// The outcome of a command run under a watchdog.
@@ -189,9 +267,7 @@ pub fn reference_metrics(scenario: &Path, faults: &[&str]) -> serde_json::Value 
         Duration::from_secs(180),
     )
     .expect_code(0);
-    let m = metrics(&out);
-    let _ = std::fs::remove_dir_all(&out);
-    m
+    metrics(&out)
 }
 
 /// The reference digest of a scenario from `coordinator simulate`.
@@ -240,7 +316,7 @@ pub mod fixture {
 
 /// A copy of a shipped scenario that runs for `ticks` ticks without
 /// stopping early (for tests that must act on a run in progress).
-pub fn long_scenario(name: &str, ticks: u64) -> PathBuf {
+pub fn long_scenario(name: &str, ticks: u64) -> TempFile {
     let text = std::fs::read_to_string(scenario(name)).expect("shipped scenario");
     let mut out = String::new();
     for line in text.lines() {
@@ -255,7 +331,7 @@ pub fn long_scenario(name: &str, ticks: u64) -> PathBuf {
         out.push_str("\n[stop]\n");
     }
     let out = out.replacen("[stop]\n", "[stop]\nwhen_settled = false\n", 1);
-    let path = temp_dir("long").join(name);
+    let path = TempFile::new("long", name);
     std::fs::write(&path, out).expect("write scenario");
     path
 }

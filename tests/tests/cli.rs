@@ -166,10 +166,10 @@ fn robot_without_coordinator_gives_up_with_its_code() {
 }
 
 /// The offset-gap map with `obstacles` instead of its wall.
-fn map_with(obstacles: &str, tag: &str) -> std::path::PathBuf {
+fn map_with(obstacles: &str, tag: &str) -> TempFile {
     let base = std::fs::read_to_string(scenario("maps/offset_gap.toml")).unwrap();
     let head = base.split("[[obstacles]]").next().unwrap();
-    let path = temp_dir(tag).join("map.toml");
+    let path = TempFile::new(tag, "map.toml");
     std::fs::write(&path, format!("{head}{obstacles}")).unwrap();
     path
 }
@@ -246,7 +246,7 @@ fn a_stalled_run_exits_9_and_names_why() {
 }
 
 /// A copy of the narrow passage cut to `ticks` ticks.
-fn short_narrow_passage(ticks: u64) -> std::path::PathBuf {
+fn short_narrow_passage(ticks: u64) -> TempFile {
     long_scenario("narrow_passage.toml", ticks)
 }
 

@@ -32,8 +32,9 @@ fn nobody() -> Option<Command> {
 }
 
 /// A directory holding `coordinator` and `robot-agent` that `nobody` can run: the build
-/// directory if `nobody` may execute there, else copies in a temporary directory.
-fn binaries_for_nobody() -> PathBuf {
+/// directory if `nobody` may execute there, else copies in a temporary directory, which
+/// lives as long as the returned guard.
+fn binaries_for_nobody() -> (PathBuf, Option<TempDir>) {
     let dir = bin_dir();
     let probe = nobody()
         .expect("checked by the caller")
@@ -43,7 +44,7 @@ fn binaries_for_nobody() -> PathBuf {
         .status()
         .expect("run setpriv");
     if probe.success() {
-        return dir;
+        return (dir, None);
     }
     let copy = temp_dir("bins");
     for b in ["coordinator", "robot-agent"] {
@@ -51,7 +52,7 @@ fn binaries_for_nobody() -> PathBuf {
         std::fs::set_permissions(copy.join(b), std::fs::Permissions::from_mode(0o755))
             .expect("chmod binary");
     }
-    copy
+    (copy.to_path_buf(), Some(copy))
 }
 
 /// A run id no other test uses (short enough for any uid).
@@ -175,7 +176,7 @@ fn two_users_run_the_same_run_id_at_once() {
     if nobody().is_none() {
         return;
     }
-    let bins = binaries_for_nobody();
+    let (bins, _copies) = binaries_for_nobody();
     let sc = scenario("narrow_passage.toml");
     let reference = reference_digest(&sc);
     let work = temp_dir("users");
@@ -271,7 +272,7 @@ fn another_users_file_under_the_runs_names_is_neither_trusted_nor_followed() {
         return;
     }
     let sc = scenario("narrow_passage.toml");
-    let precious = temp_dir("precious").join("precious");
+    let precious = TempFile::new("precious", "precious");
     std::fs::write(&precious, b"root's file").expect("target");
     for planted in ["global_mgmt", "wake_link"] {
         let rid = fresh_run("sq");
@@ -279,7 +280,7 @@ fn another_users_file_under_the_runs_names_is_neither_trusted_nor_followed() {
             "global_mgmt" => ipc_types::global_mgmt_path(&rid),
             _ => ipc_types::wake::wake_path(&rid),
         };
-        let link_to = (planted == "wake_link").then_some(precious.as_path());
+        let link_to = (planted == "wake_link").then_some(&*precious);
         plant(&path, link_to);
         let out = temp_dir("squat");
         let r = run(

@@ -55,6 +55,7 @@ fn a_planted_symlink_is_replaced_not_followed() {
         .unwrap_err();
     assert_eq!(e.kind(), std::io::ErrorKind::AlreadyExists);
     assert_eq!(std::fs::read_to_string(&elsewhere).unwrap(), "keep me");
+    let _ = std::fs::remove_dir_all(&d);
 }
 
 #[test]
@@ -74,6 +75,7 @@ fn a_non_empty_directory_is_refused_unless_forced() {
     assert!(std::fs::exists(d.join("metrics.json")).unwrap());
     prepare(&d, true).unwrap();
     assert_eq!(std::fs::read_dir(&d).unwrap().count(), 0);
+    let _ = std::fs::remove_dir_all(&d);
 }
 
 #[test]
@@ -96,6 +98,7 @@ fn foreign_files_are_refused_and_left_alone_even_with_force() {
         "mine"
     );
     assert!(std::fs::exists(d.join("metrics.json")).unwrap());
+    let _ = std::fs::remove_dir_all(&d);
 }
 
 #[test]
@@ -132,6 +135,7 @@ fn a_checkpoint_holds_what_was_measured_so_far() {
     let m = rec.finish("settled", 0.1).unwrap();
     assert!(m.complete);
     assert_eq!(m.trace_digest, v["trace_digest"].as_str().unwrap());
+    let _ = std::fs::remove_dir_all(&d);
 }
 
 #[test]
