@@ -133,6 +133,41 @@ fn a_killed_remote_robot_is_seen_through_its_token() {
     assert_eq!(m["membership"].as_array().map(|a| a.len() >= 2), Some(true));
 }
 
+/// A second process under a robot id already in the run, as from another
+/// host where no file lock can see the first: it is refused (exit 5, the
+/// id named) and the run goes on with the first to the end.
+#[test]
+fn a_duplicate_robot_id_from_another_host_is_refused() {
+    let sc = long_scenario("self_organize_5.toml", 3_000);
+    let out = temp_dir("zn-dup");
+    let listen = endpoint();
+    let rid = run_id("znd");
+    let coord = start(&mut zenoh_run_as(&sc, &out, &listen, rid.as_str()));
+    let robots: Vec<Child> = (0..5).map(|i| robot(rid.as_str(), i, &listen)).collect();
+    wait_running(&out);
+    let twin = finish(
+        robot(rid.as_str(), 3, &listen),
+        "robot 3 again".into(),
+        Duration::from_secs(30),
+    );
+    twin.expect_code(5);
+    assert!(
+        twin.stderr.contains("robot id 3 is already taken"),
+        "{twin}"
+    );
+    finish(coord, "coordinator".into(), T).expect_code(0);
+    for (i, r) in robots.into_iter().enumerate() {
+        finish(r, format!("robot {i}"), Duration::from_secs(30)).expect_code(0);
+    }
+    let m = metrics(&out);
+    assert_eq!(
+        m["runtime"]["failures"].as_array().map(Vec::len),
+        Some(0),
+        "{m}"
+    );
+    assert_eq!(m["ticks"], 3000);
+}
+
 /// A coordinator that dies leaves robots that brake and exit 6.
 #[test]
 fn robots_stop_when_the_zenoh_coordinator_dies() {

@@ -176,6 +176,13 @@ impl ZenohRobotNode {
             })
             .wait()
             .map_err(net("watch the coordinator's token"))?;
+        // Ids are not locked across hosts as they are on one host (a file
+        // lock): a live token under this id is another process, wherever it
+        // runs. The check after declaring settles two that start at once:
+        // the later incarnation (the larger number) gives way.
+        if !self.tokens_of_id(incarnation)?.is_empty() {
+            return Err(E::Duplicate(self.id));
+        }
         let token = s
             .liveliness()
             .declare_token(key(
@@ -184,6 +191,13 @@ impl ZenohRobotNode {
             ))
             .wait()
             .map_err(net("declare the robot's token"))?;
+        if self
+            .tokens_of_id(incarnation)?
+            .iter()
+            .any(|&other| other < incarnation)
+        {
+            return Err(E::Duplicate(self.id));
+        }
         Ok(ZenohRobot {
             snapshots,
             next: None,
@@ -195,6 +209,33 @@ impl ZenohRobotNode {
             _token: token,
             _node: self,
         })
+    }
+}
+
+impl ZenohRobotNode {
+    /// The incarnations other than `mine` whose tokens are alive under this id.
+    fn tokens_of_id(&self, mine: u64) -> Result<Vec<u64>, E> {
+        let prefix = key(&self.run, &format!("alive/robot/{}/", self.id));
+        let replies = self
+            .session
+            .liveliness()
+            .get(format!("{prefix}*"))
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .map_err(net("query the robot tokens"))?;
+        let mut found = Vec::new();
+        while let Ok(reply) = replies.recv() {
+            let Ok(sample) = reply.into_result() else {
+                continue;
+            };
+            let tail = sample.key_expr().as_str().strip_prefix(prefix.as_str());
+            if let Some(other) = tail.and_then(|t| t.parse::<u64>().ok()) {
+                if other != mine {
+                    found.push(other);
+                }
+            }
+        }
+        Ok(found)
     }
 }
 
