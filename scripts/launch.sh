@@ -61,8 +61,9 @@ done
   printf '}}\n'
 } > "$out/pids.json.tmp" && mv "$out/pids.json.tmp" "$out/pids.json"
 
-# Forward Ctrl-C / SIGTERM to the coordinator, which ends the run cleanly.
-trap 'kill -TERM "$coord" 2>/dev/null || true' INT TERM
+# Forward Ctrl-C (as SIGINT) and SIGTERM to the coordinator, which ends the run cleanly.
+trap 'kill -INT "$coord" 2>/dev/null || true' INT
+trap 'kill -TERM "$coord" 2>/dev/null || true' TERM
 
 set +e
 wait "$coord"

@@ -138,7 +138,8 @@ fn a_killed_remote_robot_is_seen_through_its_token() {
 /// id named) and the run goes on with the first to the end.
 #[test]
 fn a_duplicate_robot_id_from_another_host_is_refused() {
-    let sc = long_scenario("self_organize_5.toml", 3_000);
+    // Long enough (seconds over Zenoh) that the twin comes while it runs.
+    let sc = long_scenario("self_organize_5.toml", 20_000);
     let out = temp_dir("zn-dup");
     let listen = endpoint();
     let rid = run_id("znd");
@@ -165,7 +166,7 @@ fn a_duplicate_robot_id_from_another_host_is_refused() {
         Some(0),
         "{m}"
     );
-    assert_eq!(m["ticks"], 3000);
+    assert_eq!(m["ticks"], 20_000);
 }
 
 /// A coordinator that dies leaves robots that brake and exit 6.
@@ -234,5 +235,127 @@ fn across_network_namespaces_a_cut_link_is_seen_at_the_lease() {
         // The lease is 1 s, the deadline 5 s: the lease comes first.
         let ms = f["detect_ms"].as_f64().unwrap();
         assert!((500.0..4000.0).contains(&ms), "{row}");
+    }
+}
+
+/// `scripts/launch_hosts.sh SCENARIO OUT --hosts 3` started in the background.
+fn launch_hosts(sc: &std::path::Path, out: &std::path::Path, more: &[&str]) -> Child {
+    start(
+        Command::new(root().join("scripts/launch_hosts.sh"))
+            .arg(sc)
+            .arg(out)
+            .args(["--hosts", "3"])
+            .args(more)
+            .args(["--", "--no-plots", "--quiet"])
+            .env("BIN_DIR", bin_dir()),
+    )
+}
+
+/// Ends a process group on drop: a failing test leaves no launcher running.
+struct Group(i32);
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        // SAFETY: a signal to a process group this test started.
+        unsafe { libc::killpg(self.0, libc::SIGTERM) };
+    }
+}
+
+fn pids_json(out: &std::path::Path) -> serde_json::Value {
+    let t = Instant::now();
+    let path = out.join("pids.json");
+    while !path.is_file() {
+        assert!(t.elapsed() < Duration::from_secs(60), "no pids.json");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    serde_json::from_str(&std::fs::read_to_string(path).expect("read")).expect("JSON")
+}
+
+/// What a process sees: its network namespace and its /dev/shm mount.
+fn seen_by(pid: u64) -> (String, Option<String>) {
+    let net = std::fs::read_link(format!("/proc/{pid}/ns/net")).expect("ns link");
+    let mounts = std::fs::read_to_string(format!("/proc/{pid}/mountinfo")).expect("mountinfo");
+    let shm = mounts
+        .lines()
+        // The last mount on /dev/shm is the one the process sees.
+        .rfind(|l| l.split(' ').nth(4) == Some("/dev/shm"))
+        .map(|l| l.split(" - ").nth(1).unwrap_or("").to_owned());
+    (net.display().to_string(), shm)
+}
+
+/// Each robot runs in the network namespace of the host pids.json names,
+/// none in the coordinator's, and each sees a /dev/shm of its own; the run
+/// ends on Ctrl-C with its outputs.
+#[test]
+fn launch_hosts_puts_each_robot_on_its_host_with_no_shared_memory_between() {
+    let sc = long_scenario("self_organize_5.toml", 10_000_000);
+    let out = temp_dir("zn-hosts");
+    let launcher = launch_hosts(&sc, &out, &[]);
+    let _group = Group(launcher.id() as i32);
+    let p = pids_json(&out);
+    if p["isolation"] != "netns" {
+        eprintln!("skipped: network namespaces are not available here");
+        finish(launcher, "launch_hosts.sh".into(), T);
+        return;
+    }
+    wait_running(&out.join("run"));
+    let coord = seen_by(p["coordinator"].as_u64().unwrap());
+    let mut per_host = std::collections::BTreeMap::new();
+    for id in 0..5 {
+        let pid = p["robots"][id.to_string()].as_u64().unwrap();
+        let host = p["robot_host"][id.to_string()].as_str().unwrap().to_owned();
+        let (net, shm) = seen_by(pid);
+        assert_ne!(net, coord.0, "robot {id} shares the coordinator's network");
+        assert!(
+            shm.as_deref()
+                .is_some_and(|m| m.starts_with("tmpfs fpf-host")),
+            "robot {id}'s /dev/shm is {shm:?}"
+        );
+        let comm = std::fs::read_to_string(format!("/proc/{pid}/comm")).unwrap();
+        assert_eq!(
+            comm.trim(),
+            "robot-agent",
+            "pids.json names the robot itself"
+        );
+        per_host.entry(host).or_insert_with(Vec::new).push(net);
+    }
+    assert_eq!(per_host.len(), 3, "{p}");
+    for nets in per_host.values() {
+        assert!(nets.windows(2).all(|w| w[0] == w[1]), "{per_host:?}");
+    }
+    let nets: std::collections::BTreeSet<_> = per_host.values().map(|v| &v[0]).collect();
+    assert_eq!(nets.len(), 3, "the hosts share a network: {per_host:?}");
+    // SAFETY: a signal to the child this test started.
+    unsafe { libc::kill(launcher.id() as i32, libc::SIGINT) };
+    let ran = finish(launcher, "launch_hosts.sh".into(), T);
+    assert_eq!(ran.code(), Some(130), "{ran}");
+    assert!(metrics(&out.join("run"))["ticks"].as_u64().unwrap() > 0);
+}
+
+/// `--loopback` (what it falls back to without namespaces): the same
+/// digest as the reference, robots on loopback.
+#[test]
+fn launch_hosts_on_loopback_matches_the_reference() {
+    let sc = scenario("narrow_passage.toml");
+    let out = temp_dir("zn-loop");
+    let ran = finish(
+        launch_hosts(&sc, &out, &["--loopback"]),
+        "launch_hosts.sh --loopback".into(),
+        T,
+    );
+    ran.expect_code(0);
+    assert!(ran.stderr.contains("loopback"), "{ran}");
+    let p = pids_json(&out);
+    assert_eq!(p["isolation"], "loopback");
+    assert_eq!(p["hosts"]["host2"]["robots"], serde_json::json!([2]));
+    assert_eq!(
+        metrics(&out.join("run"))["trace_digest"],
+        reference_metrics(&sc, &[])["trace_digest"]
+    );
+    let exits: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("robot_exits.json")).unwrap())
+            .unwrap();
+    for id in 0..5 {
+        assert_eq!(exits[id.to_string()]["exit"], 0, "{exits}");
     }
 }
