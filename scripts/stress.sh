@@ -5,6 +5,7 @@
 #   scripts/stress.sh [--robots 8,64,256,1024,2048] [--ticks 300] [--out FILE]
 #                     [--timeout-s S] [--deadline-ms MS] [--work DIR] [--no-build]
 #                     [--no-fault] [--no-events] [--no-plot]
+#                     [--transport iceoryx2|zenoh]
 #
 # For every N: the stress scenario (scenarios/stress/gen.py N TICKS: a ring of
 # N robots ~0.25 m apart in an obstacle field, never settling), then
@@ -28,6 +29,14 @@
 #      begins (`coordinator run --spawn --kill N/2@K`); its detect_ms (kill to
 #      removal from the membership), cause and exit code go into the row. A
 #      kill changes the trajectory, so this is not the digest-checked run.
+#   3z. with --transport zenoh (robots default to 8,32,64): the same run over
+#      the Zenoh transport (`--transport zenoh`, robots spawned as clients of
+#      the coordinator's router on TCP loopback), digest-checked too, in a
+#      network namespace of its own where one can be made (root), so that
+#      the namespace's loopback counters are this run's traffic alone: the
+#      bytes on the wire per tick (IP packets: Zenoh framing, TCP/IP headers,
+#      the joins and keep-alives included, divided by the ticks run). Without
+#      namespaces the bytes are not measured (null, with a note).
 # A row counts only when the runtime exited 0 and its trace digest equals the
 # reference's, the fault run exited 0 and reported the kill, and neither run
 # left shared-memory files (/dev/shm/fpf<uid>_RUNID.*) behind; anything else is
@@ -65,9 +74,12 @@ BUILD=1
 FAULT=1
 EVENTS=1
 PLOT=1
+TRANSPORT=iceoryx2
+ROBOTS_GIVEN=0
 while [[ $# -gt 0 ]]; do
     case "$1" in
-        --robots) ROBOTS="$2"; shift 2 ;;
+        --robots) ROBOTS="$2"; ROBOTS_GIVEN=1; shift 2 ;;
+        --transport) TRANSPORT="$2"; shift 2 ;;
         --ticks) TICKS="$2"; shift 2 ;;
         --out) OUT="$2"; shift 2 ;;
         --timeout-s) TIMEOUT_S="$2"; shift 2 ;;
@@ -82,6 +94,11 @@ while [[ $# -gt 0 ]]; do
     esac
 done
 
+case "$TRANSPORT" in
+    iceoryx2) ;;
+    zenoh) [[ $ROBOTS_GIVEN -eq 1 ]] || ROBOTS="8,32,64" ;;
+    *) echo "stress.sh: --transport $TRANSPORT: choose iceoryx2 or zenoh" >&2; exit 2 ;;
+esac
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$ROOT"
 if [[ $BUILD -eq 1 ]]; then
@@ -94,7 +111,7 @@ mkdir -p "$(dirname "$OUT")" "$WORK"
 
 export STRESS_ROBOTS="$ROBOTS" STRESS_TICKS="$TICKS" STRESS_OUT="$OUT" \
     STRESS_TIMEOUT_S="$TIMEOUT_S" STRESS_DEADLINE_MS="$DEADLINE_MS" STRESS_WORK="$WORK" STRESS_ROOT="$ROOT" \
-    STRESS_FAULT="$FAULT" STRESS_EVENTS="$EVENTS" STRESS_PLOT="$PLOT"
+    STRESS_FAULT="$FAULT" STRESS_EVENTS="$EVENTS" STRESS_PLOT="$PLOT" STRESS_TRANSPORT="$TRANSPORT"
 exec python3 - <<'PY'
 import json
 import os
@@ -119,6 +136,7 @@ deadline_ms = os.environ.get("STRESS_DEADLINE_MS") or None
 fault_on = os.environ.get("STRESS_FAULT", "1") == "1"
 events_on = os.environ.get("STRESS_EVENTS", "1") == "1"
 plot_on = os.environ.get("STRESS_PLOT", "1") == "1"
+zenoh_on = os.environ.get("STRESS_TRANSPORT", "iceoryx2") == "zenoh"
 plotter = os.path.join(bin_dir, "stress-plot")
 try:
     ns = [int(x) for x in os.environ["STRESS_ROBOTS"].split(",") if x.strip()]
@@ -263,7 +281,7 @@ def machine_info():
     return info
 
 
-def run_runtime(n, scen, d, rid, timeout, tag="run", extra=(), sample=True):
+def run_runtime(n, scen, d, rid, timeout, tag="run", extra=(), sample=True, prefix=()):
     """A multi-process run; sampled once every robot has joined (`sample`).
     Returns (exit code or None on timeout, stdout, stderr tail, samples,
     when sampled, wall s, robot processes that outlived it, shared-memory
@@ -271,7 +289,7 @@ def run_runtime(n, scen, d, rid, timeout, tag="run", extra=(), sample=True):
     out_f = os.path.join(d, f"{tag}.json")
     err_f = os.path.join(d, f"{tag}.log")
     so, se = open(out_f, "w"), open(err_f, "w")
-    args = [coord, "run", scen, "--out", os.path.join(d, tag), "--force", "--spawn",
+    args = list(prefix) + [coord, "run", scen, "--out", os.path.join(d, tag), "--force", "--spawn",
             "--no-trace", "--json", "--run-id", rid,
             "--join-timeout-s", str(int(max(60, timeout)))] + list(extra)
     if deadline_ms:
@@ -406,6 +424,68 @@ def fault_run(n, d, timeout, row):
     return reasons
 
 
+def lo_tx_bytes(netns):
+    """Bytes sent on the loopback of network namespace `netns`."""
+    r = subprocess.run(["ip", "-n", netns, "-s", "-j", "link", "show", "lo"],
+                       capture_output=True, text=True)
+    return json.loads(r.stdout)[0]["stats64"]["tx"]["bytes"] if r.returncode == 0 else None
+
+
+def free_port():
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def zenoh_run(n, scen, d, timeout, row):
+    """The run over Zenoh (3z); fills row["zenoh"], returns the reasons the
+    row fails for (if any)."""
+    zrid = f"sz{n}-{os.getpid() % 100000}"
+    ns = f"fpfsz{n}-{os.getpid() % 100000}"
+    have_ns = subprocess.run(["ip", "netns", "add", ns], capture_output=True).returncode == 0
+    z = {"exit_code": None, "ticks_per_second": None, "ticks_per_second_overall": None,
+         "tick_latency_us": None, "startup_s": None, "digest": None, "digest_match": None,
+         "wire_bytes_per_tick": None, "wire_bytes": None, "ticks_run": None,
+         "wire_note": None, "wall_s": None, "netns": have_ns}
+    row["zenoh"] = z
+    try:
+        if have_ns:
+            subprocess.run(["ip", "-n", ns, "link", "set", "lo", "up"], check=True)
+            prefix, listen = ["ip", "netns", "exec", ns], "tcp/127.0.0.1:7447"
+            before = lo_tx_bytes(ns)
+        else:
+            prefix, listen, before = [], f"tcp/127.0.0.1:{free_port()}", None
+            z["wire_note"] = "not measured: no network namespace (needs root and ip netns)"
+        log(f"N={n}: multi-process runtime over Zenoh (run id {zrid}" + (f", netns {ns})" if have_ns else ")"))
+        code, o, e, _, _, wall, leftovers, _ = run_runtime(
+            n, scen, d, zrid, timeout, tag="zenoh", sample=False, prefix=prefix,
+            extra=["--no-plots", "--transport", "zenoh", "--listen", listen])
+        z["exit_code"], z["wall_s"] = code, wall
+        after = lo_tx_bytes(ns) if have_ns else None
+    finally:
+        if have_ns:
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+    reasons = []
+    if leftovers:
+        reasons.append(f"{leftovers} robot-agent processes outlived the zenoh run (killed)")
+    if code != 0:
+        return reasons + ["zenoh run " + ("timed out" if code is None else f"exited {code}") + f": {e}"]
+    m = json.loads(o)
+    z.update(runtime_figures(m))
+    z["ticks_run"] = m.get("ticks")
+    if before is not None and after is not None and m.get("ticks"):
+        z["wire_bytes"] = after - before
+        z["wire_bytes_per_tick"] = (after - before) / m["ticks"]
+    if row["reference_digest"] is not None:
+        z["digest_match"] = z["digest"] == row["reference_digest"]
+        if not z["digest_match"]:
+            reasons.append("zenoh run: trace digest differs from the reference's")
+    if (m.get("runtime") or {}).get("failures"):
+        reasons.append(f"zenoh run: {len(m['runtime']['failures'])} robots failed mid-run")
+    return reasons
+
+
 def runtime_figures(m):
     """The figures of one `coordinator run --json` output that go into a row."""
     rt = m.get("runtime", {})
@@ -449,7 +529,8 @@ for n in ns:
            "detect_ms": None, "detect_ms_note": None, "fault": None,
            "digest_match": None, "digest": None, "reference_digest": None,
            "notify_shortfalls": None, "runtime_failures": None, "wall_s": None,
-           "shm_leftovers": None, "machine": machine}
+           "shm_leftovers": None, "zenoh": None, "zenoh_tick_over_iceoryx2_tick": None,
+           "machine": machine}
     reasons = []
     scen = os.path.join(d, f"stress_{n}.toml")
     with open(scen, "w") as f:
@@ -549,6 +630,11 @@ for n in ns:
             reasons.append("events run " + ("timed out" if code is None else f"exited {code}") + f": {e}")
         row["futex_gain_over_events"] = ratio(row["ticks_per_second"], ev["ticks_per_second"])
 
+    # 3z. The same run over Zenoh.
+    if zenoh_on:
+        reasons += zenoh_run(n, scen, d, timeout, row)
+        row["zenoh_tick_over_iceoryx2_tick"] = ratio(row["ticks_per_second"], row["zenoh"]["ticks_per_second"])
+
     # 4. The fault run: robot N/2 killed mid-run (a separate, shorter run).
     if not fault_on:
         row["detect_ms_note"] = "not measured: --no-fault"
@@ -606,6 +692,21 @@ m = machine
 print(f"machine: {m['cpu_model']}, nproc {m['nproc']} ({m['physical_cores']} physical cores), "
       f"Linux {m['kernel']}, {fmt(m['mem_total_kib'] and m['mem_total_kib'] / 1048576, '.1f')} GiB"
       f" (in every row's `machine`)")
+zrows = [r for r in rows if r.get("zenoh")]
+if zrows:
+    print(f"\n{'N':>5} {'iox t/s':>9} {'iox p50':>8} {'iox p99':>8} {'zenoh t/s':>9} {'zn p50':>8} {'zn p99':>8} "
+          f"{'zn/iox tick':>11} {'wire B/tick':>11} {'B/tick/robot':>12} digest")
+    for r in zrows:
+        z, lat, zl = r["zenoh"], r["tick_latency_us"] or {}, r["zenoh"]["tick_latency_us"] or {}
+        dm = {True: "match", False: "DIFFERS", None: "-"}[z["digest_match"]]
+        wb = z["wire_bytes_per_tick"]
+        print(f"{r['robots']:>5} {fmt(r['ticks_per_second'], '.1f'):>9} {fmt(lat.get('p50'), '.0f'):>8} "
+              f"{fmt(lat.get('p99'), '.0f'):>8} {fmt(z['ticks_per_second'], '.1f'):>9} {fmt(zl.get('p50'), '.0f'):>8} "
+              f"{fmt(zl.get('p99'), '.0f'):>8} {fmt(r['zenoh_tick_over_iceoryx2_tick'], '.1f'):>11} "
+              f"{fmt(wb, '.0f'):>11} {fmt(wb and wb / r['robots'], '.0f'):>12} {dm}")
+    notes = {z["wire_note"] for z in (r["zenoh"] for r in zrows) if z["wire_note"]}
+    for note in notes:
+        print(f"wire bytes: {note}")
 faults = [r for r in rows if r.get("fault")]
 if faults:
     print("fault runs: " + "; ".join(
