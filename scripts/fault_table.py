@@ -148,7 +148,7 @@ row("coordinator killed (SIGKILL)", "`kill -9` of a `launch.sh` coordinator", f"
     "-", f"robots exit 6; {len(left)} files left in /dev/shm")
 
 # Over Zenoh, the coordinator and the robots in separate network namespaces
-# (scripts/zenoh_netns.sh, root only): robot 2 alone in its namespace.
+# (scripts/zenoh_netns.sh over launch_hosts.sh, root only): robot 2 alone on its host.
 def netns(fault):
     r = subprocess.run([os.path.join(ROOT, "scripts", "zenoh_netns.sh"), "--no-build", "--fault", fault,
                         "--out", out_dir()], capture_output=True, text=True, timeout=300, env=dict(os.environ, BIN_DIR=B))

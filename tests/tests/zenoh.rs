@@ -359,3 +359,38 @@ fn launch_hosts_on_loopback_matches_the_reference() {
         assert_eq!(exits[id.to_string()]["exit"], 0, "{exits}");
     }
 }
+
+/// `--zenoh-config` reaches the router: the shipped access-control file
+/// lets the run through with the reference's digest, and the same file
+/// allowing other keys only keeps every robot out (exit 4).
+#[test]
+fn the_zenoh_config_is_applied_access_control_allows_and_denies() {
+    let sc = scenario("narrow_passage.toml");
+    let acl = root().join("docs/zenoh/acl-router.json5");
+    let out = temp_dir("zn-acl");
+    run(
+        zenoh_run(&sc, &out, &endpoint())
+            .arg("--spawn")
+            .arg("--zenoh-config")
+            .arg(&acl),
+        T,
+    )
+    .expect_code(0);
+    assert_eq!(
+        metrics(&out)["trace_digest"],
+        simulate(&sc, &[])["trace_digest"]
+    );
+    let text = std::fs::read_to_string(&acl).expect("read the ACL");
+    assert!(text.contains(r#"key_exprs: ["fpf/**"]"#), "{text}");
+    let deny = TempFile::new("zn-deny", "acl.json5");
+    std::fs::write(&deny, text.replace(r#"["fpf/**"]"#, r#"["other/**"]"#)).expect("write");
+    let out = temp_dir("zn-acl-deny");
+    let ran = run(
+        zenoh_run(&sc, &out, &endpoint())
+            .args(["--spawn", "--join-timeout-s", "3", "--zenoh-config"])
+            .arg(&*deny),
+        T,
+    );
+    ran.expect_code(4);
+    assert!(ran.stderr.contains("did not join"), "{ran}");
+}
