@@ -644,6 +644,26 @@ pub fn visible(obstacles: &[Obstacle], a: Vector2<f64>, b: Vector2<f64>, clearan
     Scene::new(obstacles).visible(a, b, clearance)
 }
 
+/// The pairs of obstacles `(i, j, width)` that do not touch but leave a gap
+/// between them narrower than `below`, narrowest first (ties by index).
+pub fn narrow_gaps(obstacles: &[Obstacle], below: f64) -> Vec<(usize, usize, f64)> {
+    let scene = Scene::new(obstacles);
+    let mut out = Vec::new();
+    for (i, s) in scene.shapes.iter().enumerate() {
+        for (j, o) in scene.shapes.iter().enumerate().skip(i + 1) {
+            if s.bounds.gap(&o.bounds) >= below {
+                continue;
+            }
+            let d = s.distance_to(o);
+            if d > 0.0 && d < below {
+                out.push((i, j, d));
+            }
+        }
+    }
+    out.sort_by(|a, b| a.2.total_cmp(&b.2).then((a.0, a.1).cmp(&(b.0, b.1))));
+    out
+}
+
 /// The smallest clearance along segment `a`-`b` over all obstacles, and the
 /// point of the segment where it is attained (the middle of the stretch when
 /// the minimum is flat; 0.0 and the first crossing point if the segment

@@ -138,3 +138,66 @@ fn a_gap_narrower_than_the_squeeze_warns_and_one_narrower_than_a_robot_is_refuse
         "{shut}"
     );
 }
+
+#[test]
+fn a_narrow_gap_between_two_polygons_warns_and_names_both() {
+    let as_polygons = |gap: f64| {
+        let mut s = passage();
+        let [a, b] = wall(gap, 0.0).blocks().unwrap();
+        s.obstacles = vec![
+            Obstacle::Polygon {
+                vertices: a.to_vec(),
+            },
+            Obstacle::Polygon {
+                vertices: b.to_vec(),
+            },
+        ];
+        s
+    };
+    let warns = |s: &Scenario| {
+        let (model, init) = s.compile().unwrap();
+        formation::feasibility::warnings(s, &model, init.route.as_ref())
+    };
+    let (model, _) = passage().compile().unwrap();
+    let need = formation::feasibility::squeeze_width(&model);
+    assert!(warns(&as_polygons(1.0)).is_empty());
+    let w = warns(&as_polygons(0.9 * need));
+    assert!(
+        w.iter().any(
+            |w| w.starts_with("obstacles[0], obstacles[1]: the gap between them is")
+                && w.contains("squeeze through")
+        ),
+        "{w:?}"
+    );
+    let w = warns(&as_polygons(0.09));
+    assert!(
+        w.iter()
+            .any(|w| w.starts_with("obstacles[0], obstacles[1]:")
+                && w.contains("no robot passes between them")),
+        "{w:?}"
+    );
+}
+
+#[test]
+fn many_narrow_gaps_are_named_up_to_a_bound_then_counted() {
+    let mut s = passage();
+    // Twelve posts 0.2 m apart in a row far from the start and the goal:
+    // eleven gaps narrower than the squeeze width.
+    s.obstacles = (0..12)
+        .map(|k| Obstacle::Point {
+            at: [0.0, 10.0 + 0.2 * k as f64],
+        })
+        .collect();
+    let (model, init) = s.compile().unwrap();
+    let w = formation::feasibility::warnings(&s, &model, init.route.as_ref());
+    let named = w
+        .iter()
+        .filter(|w| w.contains("the gap between them"))
+        .count();
+    assert_eq!(named, 8, "{w:?}");
+    assert!(
+        w.iter()
+            .any(|w| w.starts_with("obstacles: ") && w.contains("more pairs")),
+        "{w:?}"
+    );
+}
