@@ -58,32 +58,68 @@ pub enum DecodeError {
     Utf8(&'static str),
 }
 
-/// Appends little-endian fields to a buffer.
-struct Put<'a>(&'a mut Vec<u8>);
+/// Where encoded bytes go: a buffer, or a checksum fed the same bytes.
+trait Sink {
+    fn put(&mut self, b: &[u8]);
+}
 
-impl Put<'_> {
+impl Sink for Vec<u8> {
+    fn put(&mut self, b: &[u8]) {
+        self.extend_from_slice(b);
+    }
+}
+
+/// FNV-1a over 64-bit words of the encoded bytes (a field's bytes, in
+/// little-endian words of up to 8, the last one zero-extended): a word per
+/// multiply, since the checksum runs in every robot every tick.
+struct Fnv1a(u64);
+
+impl Sink for Fnv1a {
+    fn put(&mut self, b: &[u8]) {
+        for w in b.chunks(8) {
+            let mut word = [0u8; 8];
+            word[..w.len()].copy_from_slice(w);
+            self.0 = (self.0 ^ u64::from_le_bytes(word)).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+}
+
+/// Appends little-endian fields to a sink.
+struct Put<'a, S: Sink = Vec<u8>>(&'a mut S);
+
+impl<S: Sink> Put<'_, S> {
     fn u32(&mut self, v: u32) -> &mut Self {
-        self.0.extend_from_slice(&v.to_le_bytes());
+        self.0.put(&v.to_le_bytes());
         self
     }
     fn i32(&mut self, v: i32) -> &mut Self {
-        self.0.extend_from_slice(&v.to_le_bytes());
+        self.0.put(&v.to_le_bytes());
         self
     }
     fn u64(&mut self, v: u64) -> &mut Self {
-        self.0.extend_from_slice(&v.to_le_bytes());
+        self.0.put(&v.to_le_bytes());
         self
     }
     fn f64s(&mut self, v: &[f64]) -> &mut Self {
         for x in v {
-            self.0.extend_from_slice(&x.to_le_bytes());
+            self.0.put(&x.to_le_bytes());
         }
         self
     }
     fn bytes(&mut self, v: &[u8]) -> &mut Self {
-        self.0.extend_from_slice(v);
+        self.0.put(v);
         self
     }
+}
+
+/// The checksum a [`SnapshotHeader`] carries in `check`: FNV-1a (64-bit,
+/// over words, folded to 32 bits) of its little-endian encoding with
+/// `check` read as zero, so that every host computes the same value from
+/// the same fields.
+pub fn header_checksum(h: &SnapshotHeader) -> u32 {
+    let mut f = Fnv1a(0xcbf2_9ce4_8422_2325);
+    put_header_fields(&mut Put(&mut f), h, 0);
+    (f.0 ^ (f.0 >> 32)) as u32
 }
 
 /// Reads little-endian fields from a slice whose length was checked.
@@ -138,6 +174,10 @@ fn check_len(what: &'static str, got: usize, want: usize) -> Result<(), DecodeEr
 }
 
 fn put_header(p: &mut Put<'_>, h: &SnapshotHeader) {
+    put_header_fields(p, h, h.check);
+}
+
+fn put_header_fields<S: Sink>(p: &mut Put<'_, S>, h: &SnapshotHeader, check: u32) {
     p.u32(h.protocol_version)
         .u32(h.kind)
         .u64(h.tick)
@@ -150,7 +190,7 @@ fn put_header(p: &mut Put<'_>, h: &SnapshotHeader) {
     for t in &h.trail {
         p.f64s(t);
     }
-    p.u32(h.trail_len).u32(h._reserved);
+    p.u32(h.trail_len).u32(check);
 }
 
 fn take_header(t: &mut Take<'_>) -> SnapshotHeader {
@@ -168,7 +208,7 @@ fn take_header(t: &mut Take<'_>) -> SnapshotHeader {
         ordered: t.u32(),
         trail: std::array::from_fn::<_, TRAIL_LEN, _>(|_| t.f64x2()),
         trail_len: t.u32(),
-        _reserved: t.u32(),
+        check: t.u32(),
     }
 }
 
@@ -341,6 +381,26 @@ pub fn decode_announce(bytes: &[u8]) -> Result<AnnounceMessage, DecodeError> {
 mod tests {
     use super::*;
 
+    #[test]
+    fn a_sealed_header_is_intact_until_any_field_changes() {
+        let h = header().sealed();
+        assert!(h.intact());
+        assert_ne!(h.check, 0);
+        let mut changed = [h; 5];
+        changed[0].tick += 1;
+        changed[1].va_pos[0] = f64::from_bits(h.va_pos[0].to_bits() ^ 1);
+        changed[2].trail[7][1] += 1.0;
+        changed[3].members ^= 1 << 31;
+        changed[4].check ^= 1;
+        assert!(changed.iter().all(|c| !c.intact()), "{changed:?}");
+        // Across the byte-level encoding (another host) it stays intact.
+        let mut out = Vec::new();
+        encode_snapshot(&h, slots().into_iter(), &mut out);
+        let (mut back, mut slots) = (SnapshotHeader::default(), Vec::new());
+        decode_snapshot(&out, &mut back, &mut slots).unwrap();
+        assert!(back.intact());
+    }
+
     fn header() -> SnapshotHeader {
         SnapshotHeader {
             protocol_version: crate::PROTOCOL_VERSION,
@@ -356,7 +416,7 @@ mod tests {
             ordered: 1,
             trail: std::array::from_fn(|k| [k as f64, -(k as f64)]),
             trail_len: 3,
-            _reserved: 0,
+            check: 0,
         }
     }
 

@@ -15,7 +15,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the wire protocol defined in this module. Bump on any layout or semantic change.
 /// Every header/report carries it in its `protocol_version` field.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// How many points of the virtual agent's trail (the route points it has
 /// passed, newest last) a snapshot carries; equals `formation::agent::TRAIL_LEN`
@@ -146,9 +146,9 @@ impl From<ReportKind> for u32 {
 /// Layout (240 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4 `kind`,
 /// 8 `tick`, 16 `generation`, 24 `scenario_hash`, 56 `capacity`, 60 `members`, 64 `va_pos`,
 /// 80 `va_vel`, 96 `deadline_ms`, 100 `ordered`, 104 `trail`, 232 `trail_len`,
-/// 236 `_reserved`.
+/// 236 `check`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v2::SnapshotHeader")]
+#[type_name("fpf::v3::SnapshotHeader")]
 #[repr(C)]
 pub struct SnapshotHeader {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -181,8 +181,11 @@ pub struct SnapshotHeader {
     pub trail: [[f64; 2]; TRAIL_LEN],
     /// Valid entries of `trail` (at most [`TRAIL_LEN`]).
     pub trail_len: u32,
-    /// Zero.
-    pub _reserved: u32,
+    /// [`crate::bytes::header_checksum`] of the other fields, set by
+    /// [`SnapshotHeader::sealed`]: a robot refuses a header that does not
+    /// match it ([`SnapshotHeader::intact`]). It catches accidental
+    /// corruption only; whoever can write the snapshot can recompute it.
+    pub check: u32,
 }
 
 assert_no_padding!(SnapshotHeader {
@@ -199,10 +202,21 @@ assert_no_padding!(SnapshotHeader {
     ordered: u32,
     trail: [[f64; 2]; TRAIL_LEN],
     trail_len: u32,
-    _reserved: u32,
+    check: u32,
 });
 
 impl SnapshotHeader {
+    /// This header with its `check` set.
+    pub fn sealed(mut self) -> Self {
+        self.check = crate::bytes::header_checksum(&self);
+        self
+    }
+
+    /// Whether `check` matches the other fields.
+    pub fn intact(&self) -> bool {
+        self.check == crate::bytes::header_checksum(self)
+    }
+
     /// Decoded [`Self::kind`]; `None` for unknown values.
     pub fn snapshot_kind(&self) -> Option<SnapshotKind> {
         SnapshotKind::from_u32(self.kind)
@@ -215,7 +229,7 @@ impl SnapshotHeader {
 /// 4 `status`, 8 `incarnation`, 16 `pos`, 32 `vel`, 48 `order`, 52 `order_cell`,
 /// 60 `follow`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v2::RobotSlot")]
+#[type_name("fpf::v3::RobotSlot")]
 #[repr(C)]
 pub struct RobotSlot {
     /// Robot id (equals the slot index).
@@ -265,7 +279,7 @@ impl RobotSlot {
 /// 8 `robot`, 12 `pid`, 16 `tick`, 24 `incarnation`, 32 `scenario_hash`, 64 `pos`, 80 `vel`,
 /// 96 `flags`, 100 `_reserved`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v2::Report")]
+#[type_name("fpf::v3::Report")]
 #[repr(C)]
 pub struct Report {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -322,7 +336,7 @@ impl Report {
 /// Layout (56 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4
 /// `coordinator_pid`, 8 `wake`, 12 `_reserved`, 16 `scenario_hash`, 48 `len`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v2::AnnounceHeader")]
+#[type_name("fpf::v3::AnnounceHeader")]
 #[repr(C)]
 pub struct AnnounceHeader {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -400,17 +414,17 @@ mod tests {
         unsafe {
             assert_eq!(
                 <SnapshotHeader as ZeroCopySend>::type_name(),
-                "fpf::v2::SnapshotHeader"
+                "fpf::v3::SnapshotHeader"
             );
             assert!(<SnapshotHeader as ZeroCopySend>::type_name().starts_with(&v));
             assert_eq!(
                 <RobotSlot as ZeroCopySend>::type_name(),
-                "fpf::v2::RobotSlot"
+                "fpf::v3::RobotSlot"
             );
-            assert_eq!(<Report as ZeroCopySend>::type_name(), "fpf::v2::Report");
+            assert_eq!(<Report as ZeroCopySend>::type_name(), "fpf::v3::Report");
             assert_eq!(
                 <AnnounceHeader as ZeroCopySend>::type_name(),
-                "fpf::v2::AnnounceHeader"
+                "fpf::v3::AnnounceHeader"
             );
         }
     }

@@ -199,8 +199,9 @@ fn snapshot_reports_done_and_cleanup() {
         ordered: 0,
         trail: [[0.5, 0.0]; ipc_types::wire::TRAIL_LEN],
         trail_len: 1,
-        _reserved: 0,
-    };
+        check: 0,
+    }
+    .sealed();
     let mut sample = snap_pub.loan_slice_uninit(CAPACITY).unwrap();
     *sample.user_header_mut() = header;
     let sample = sample.write_from_fn(slot);

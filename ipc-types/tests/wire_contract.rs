@@ -37,78 +37,104 @@ impl Pinned {
 
 /// Every protocol version's layouts. A new version adds an entry; old
 /// entries stay as the record of what each version meant.
-const PINNED: &[(u32, &[Pinned])] = &[(
-    2,
-    &[
-        Pinned {
-            name: "SnapshotHeader",
-            size: 240,
-            align: 8,
-            fields: &[
-                ("protocol_version", 0, 4),
-                ("kind", 4, 4),
-                ("tick", 8, 8),
-                ("generation", 16, 8),
-                ("scenario_hash", 24, 32),
-                ("capacity", 56, 4),
-                ("members", 60, 4),
-                ("va_pos", 64, 16),
-                ("va_vel", 80, 16),
-                ("deadline_ms", 96, 4),
-                ("ordered", 100, 4),
-                ("trail", 104, 128),
-                ("trail_len", 232, 4),
-                ("_reserved", 236, 4),
-            ],
-        },
-        Pinned {
-            name: "RobotSlot",
-            size: 64,
-            align: 8,
-            fields: &[
-                ("id", 0, 4),
-                ("status", 4, 4),
-                ("incarnation", 8, 8),
-                ("pos", 16, 16),
-                ("vel", 32, 16),
-                ("order", 48, 4),
-                ("order_cell", 52, 8),
-                ("follow", 60, 4),
-            ],
-        },
-        Pinned {
-            name: "Report",
-            size: 104,
-            align: 8,
-            fields: &[
-                ("protocol_version", 0, 4),
-                ("kind", 4, 4),
-                ("robot", 8, 4),
-                ("pid", 12, 4),
-                ("tick", 16, 8),
-                ("incarnation", 24, 8),
-                ("scenario_hash", 32, 32),
-                ("pos", 64, 16),
-                ("vel", 80, 16),
-                ("flags", 96, 4),
-                ("_reserved", 100, 4),
-            ],
-        },
-        Pinned {
-            name: "AnnounceHeader",
-            size: 56,
-            align: 8,
-            fields: &[
-                ("protocol_version", 0, 4),
-                ("coordinator_pid", 4, 4),
-                ("wake", 8, 4),
-                ("_reserved", 12, 4),
-                ("scenario_hash", 16, 32),
-                ("len", 48, 8),
-            ],
-        },
+const PINNED: &[(u32, &[Pinned])] = &[
+    (2, &[HEADER_V2, SLOT_V2, REPORT_V2, ANNOUNCE_V2]),
+    // 3: the header's last word is the checksum `check` (was `_reserved`).
+    (3, &[HEADER_V3, SLOT_V2, REPORT_V2, ANNOUNCE_V2]),
+];
+
+const HEADER_V2: Pinned = Pinned {
+    name: "SnapshotHeader",
+    size: 240,
+    align: 8,
+    fields: &[
+        ("protocol_version", 0, 4),
+        ("kind", 4, 4),
+        ("tick", 8, 8),
+        ("generation", 16, 8),
+        ("scenario_hash", 24, 32),
+        ("capacity", 56, 4),
+        ("members", 60, 4),
+        ("va_pos", 64, 16),
+        ("va_vel", 80, 16),
+        ("deadline_ms", 96, 4),
+        ("ordered", 100, 4),
+        ("trail", 104, 128),
+        ("trail_len", 232, 4),
+        ("_reserved", 236, 4),
     ],
-)];
+};
+
+const HEADER_V3: Pinned = Pinned {
+    name: "SnapshotHeader",
+    size: 240,
+    align: 8,
+    fields: &[
+        ("protocol_version", 0, 4),
+        ("kind", 4, 4),
+        ("tick", 8, 8),
+        ("generation", 16, 8),
+        ("scenario_hash", 24, 32),
+        ("capacity", 56, 4),
+        ("members", 60, 4),
+        ("va_pos", 64, 16),
+        ("va_vel", 80, 16),
+        ("deadline_ms", 96, 4),
+        ("ordered", 100, 4),
+        ("trail", 104, 128),
+        ("trail_len", 232, 4),
+        ("check", 236, 4),
+    ],
+};
+
+const SLOT_V2: Pinned = Pinned {
+    name: "RobotSlot",
+    size: 64,
+    align: 8,
+    fields: &[
+        ("id", 0, 4),
+        ("status", 4, 4),
+        ("incarnation", 8, 8),
+        ("pos", 16, 16),
+        ("vel", 32, 16),
+        ("order", 48, 4),
+        ("order_cell", 52, 8),
+        ("follow", 60, 4),
+    ],
+};
+
+const REPORT_V2: Pinned = Pinned {
+    name: "Report",
+    size: 104,
+    align: 8,
+    fields: &[
+        ("protocol_version", 0, 4),
+        ("kind", 4, 4),
+        ("robot", 8, 4),
+        ("pid", 12, 4),
+        ("tick", 16, 8),
+        ("incarnation", 24, 8),
+        ("scenario_hash", 32, 32),
+        ("pos", 64, 16),
+        ("vel", 80, 16),
+        ("flags", 96, 4),
+        ("_reserved", 100, 4),
+    ],
+};
+
+const ANNOUNCE_V2: Pinned = Pinned {
+    name: "AnnounceHeader",
+    size: 56,
+    align: 8,
+    fields: &[
+        ("protocol_version", 0, 4),
+        ("coordinator_pid", 4, 4),
+        ("wake", 8, 4),
+        ("_reserved", 12, 4),
+        ("scenario_hash", 16, 32),
+        ("len", 48, 8),
+    ],
+};
 
 /// The measured layout of `$ty`, whose fields must all be listed: the
 /// destructuring without `..` stops compiling when a field is added.
@@ -144,7 +170,7 @@ fn measured() -> Vec<Layout> {
             ordered,
             trail,
             trail_len,
-            _reserved,
+            check,
         }),
         layout!(RobotSlot {
             id,

@@ -294,6 +294,8 @@ struct Robot<L: RobotLink> {
 enum Turn {
     /// Nothing (an old tick, or not admitted yet).
     Skip,
+    /// Nothing: the snapshot's header fails its checksum.
+    Corrupt,
     /// Report this step (computed from snapshot `tick`).
     Step(u64, Step),
     /// The run ended normally.
@@ -351,7 +353,7 @@ impl<L: RobotLink> Robot<L> {
                 Some(turn) => {
                     state.idle_since = None;
                     match turn? {
-                        Turn::Skip => {}
+                        Turn::Skip | Turn::Corrupt => {}
                         Turn::End(tick) => {
                             let _ = self.link.send(&me.report(ReportKind::Bye, tick, None));
                             return Ok(Summary { steps: state.steps });
@@ -430,6 +432,17 @@ impl LoopState {
         snap: WireSnapshot<'_>,
     ) -> Result<Turn, AgentError> {
         let h = snap.header;
+        if !h.intact() {
+            // Corrupt memory (or a writer that is not the coordinator): a
+            // step from it could steer into a wall. Without a report the
+            // coordinator removes this robot at the deadline.
+            tracing::warn!(
+                robot = me.id,
+                tick = h.tick,
+                "snapshot header fails its checksum: not acting on it"
+            );
+            return Ok(Turn::Corrupt);
+        }
         let member = snap.is_member(me.id, me.incarnation);
         if h.snapshot_kind() == Some(SnapshotKind::Stop) {
             if self.was_member && !member {
@@ -483,4 +496,53 @@ fn brake(model: &Model, id: u32, state: formation::AgentState) {
 /// Whether a live node named `coordinator` exists in the run.
 pub fn coordinator_alive(run: &RunId) -> bool {
     runtime::iox::coordinator_alive(run)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use formation::AgentState;
+    use runtime::codec::SnapshotOut;
+
+    /// A tick snapshot of `scenario`'s start: robot 0 a member.
+    fn turn_on(corrupt: bool) -> Turn {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../scenarios/narrow_passage.toml");
+        let sc = Scenario::load(&path).expect("scenario");
+        let (model, init) = sc.compile().expect("compile");
+        let robots: Vec<Option<AgentState>> = init.robots.clone();
+        let incarnation = vec![7; robots.len()];
+        let hash = [1; 32];
+        let out = SnapshotOut {
+            tick: 1,
+            kind: SnapshotKind::Tick,
+            generation: 1,
+            va: init.va,
+            ..SnapshotOut::stop_unjoined(&hash, &robots, &incarnation)
+        };
+        let mut header = out.header();
+        if corrupt {
+            header.va_pos[0] += 1e-9;
+        }
+        let slots: Vec<_> = (0..robots.len()).map(|i| out.slot(i)).collect();
+        let me = Identity {
+            id: 0,
+            pid: 1,
+            incarnation: 7,
+            hash,
+        };
+        let snap = runtime::codec::WireSnapshot {
+            header: &header,
+            slots: &slots,
+        };
+        LoopState::default()
+            .turn(me, &model, snap)
+            .unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn a_snapshot_whose_header_fails_its_checksum_is_not_acted_on() {
+        assert!(matches!(turn_on(false), Turn::Step(1, _)));
+        assert!(matches!(turn_on(true), Turn::Corrupt));
+    }
 }

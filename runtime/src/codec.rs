@@ -83,8 +83,9 @@ impl SnapshotOut<'_> {
             ordered: self.order.len() as u32,
             trail: trail_array(self.trail),
             trail_len: self.trail.len().min(TRAIL_LEN) as u32,
-            _reserved: 0,
+            check: 0,
         }
+        .sealed()
     }
 
     /// Slot `i` (the grid order's `i`-th entry rides along in it).
