@@ -525,12 +525,18 @@ impl Scenario {
         }
         // Field.
         let fpf = match self.fpf_params() {
-            Ok(p) => match p.validate() {
-                Ok(()) => Some(p),
-                Err(e) => {
-                    issues.push(Issue::new(e.path(), e.to_string()));
+            Ok(p) => match self.spread_issue(&p) {
+                Some(i) => {
+                    issues.push(i);
                     None
                 }
+                None => match p.validate() {
+                    Ok(()) => Some(p),
+                    Err(e) => {
+                        issues.push(Issue::new(e.path(), e.to_string()));
+                        None
+                    }
+                },
             },
             Err(e) => {
                 issues.push(Issue::new("fpf", e));
@@ -652,7 +658,218 @@ impl Scenario {
                 }
             }
         }
+        self.physics_issues(fpf.as_ref(), &mut issues);
         (issues, fpf)
+    }
+
+    /// Spreads too large to square (`s1^2` and `kv s2^2` are what
+    /// [`FpfParams::validate`] compares): named as the field the user
+    /// wrote, `fpf.radius` for the radius form, where a tiny radius makes
+    /// the spreads huge.
+    fn spread_issue(&self, p: &FpfParams) -> Option<Issue> {
+        // False for NaN: FpfParams::validate names a NaN as not finite.
+        let over = |x: f64| x.abs() > FORCE_BOUND;
+        if !(over(p.s1) || over(p.s2)) {
+            return None;
+        }
+        if let (Some(r), Some(vs)) = (self.fpf.radius, self.fpf.varsigma) {
+            // s2 = varsigma * Rs / radius: the smallest radius whose s2 is
+            // within the bound.
+            let rs = crate::design_map::scaled_radius(self.fpf.kv, vs).unwrap_or(f64::NAN);
+            return Some(Issue::new(
+                "fpf.radius",
+                format!(
+                    "{r} m is too small: the spreads it needs (s1 = {:.3e}, s2 = {:.3e} 1/m) overflow when squared; give a radius of at least {:.3e} m",
+                    p.s1,
+                    p.s2,
+                    vs * rs / FORCE_BOUND
+                ),
+            ));
+        }
+        let (name, v) = if over(p.s2) {
+            ("fpf.s2", p.s2)
+        } else {
+            ("fpf.s1", p.s1)
+        };
+        if !v.is_finite() {
+            return None;
+        }
+        Some(Issue::new(
+            name,
+            format!("{v} 1/m is too large: spreads above 2^500 ({FORCE_BOUND:.3e}) overflow when squared; lower it"),
+        ))
+    }
+
+    /// What makes no physical sense though every number is valid on its
+    /// own (docs/scenarios.md, "Physical bounds"): a cut-off shorter than
+    /// the contact distance, a damping the Euler step amplifies, and
+    /// coordinates or worst-case forces whose squares overflow. The
+    /// comparisons are false for NaN, so a number already refused as not
+    /// finite is not reported twice.
+    fn physics_issues(&self, fpf: Option<&FpfParams>, issues: &mut Vec<Issue>) {
+        let radius = self.robots.radius;
+        // Cut-offs against the contact distances: a robot touches a wall
+        // at `radius` from its centre and a peer at `2 radius`; a shorter
+        // cut-off lets it collide without feeling the repulsion.
+        for (path, rep, contact, what) in [
+            (
+                "repulsion.obstacle.cutoff",
+                &self.repulsion.obstacle,
+                radius,
+                "a robot touches an obstacle at robots.radius",
+            ),
+            (
+                "repulsion.robot.cutoff",
+                &self.repulsion.robot,
+                2.0 * radius,
+                "two robots touch at 2 * robots.radius",
+            ),
+            (
+                "virtual_agent.obstacle_repulsion.cutoff",
+                &self.virtual_agent.obstacle_repulsion,
+                radius,
+                "the virtual agent keeps a robot's clearance, robots.radius,",
+            ),
+        ] {
+            if let Some(c) = rep.cutoff {
+                if c > 0.0 && c < contact {
+                    issues.push(Issue::new(
+                        path,
+                        format!("{c} m is shorter than the contact distance: {what} = {contact} m, so the repulsion is ignored before a collision; give a cutoff >= {contact} m"),
+                    ));
+                }
+            }
+        }
+        // Explicit Euler damps a velocity by (1 - c dt) each tick: from
+        // c dt >= 2 on, it amplifies it instead, until it overflows.
+        for (path, c) in [
+            ("dynamics.damping", self.dynamics.damping),
+            ("virtual_agent.damping", self.virtual_agent.damping),
+        ] {
+            if c * self.dt >= 2.0 && self.dt > 0.0 {
+                issues.push(Issue::new(
+                    path,
+                    format!("{c} 1/s with dt = {} s gives c * dt = {} >= 2: each step multiplies the velocity by 1 - c * dt, so the damping amplifies it; keep c * dt < 2 (c < {} 1/s)", self.dt, c * self.dt, 2.0 / self.dt),
+                ));
+            }
+        }
+        // Coordinates: within +-2^498 m, every difference of two is within
+        // 2^499 per axis and every distance within 2^500, whose square
+        // leaves a factor 2^24 below f64's overflow at 2^1024.
+        let mut points: Vec<(String, [f64; 2])> = vec![
+            ("virtual_agent.start".into(), self.virtual_agent.start),
+            ("virtual_agent.goal".into(), self.virtual_agent.goal),
+        ];
+        if let Some(start) = &self.robots.start {
+            points.extend(
+                start
+                    .iter()
+                    .enumerate()
+                    .map(|(k, p)| (format!("robots.start[{k}]"), *p)),
+            );
+        }
+        if let Some(rs) = &self.robots.random {
+            points.push(("robots.random.min".into(), rs.min));
+            points.push(("robots.random.max".into(), rs.max));
+        }
+        for (k, o) in self.obstacles.iter().enumerate() {
+            let (lo, hi) = o.bounds();
+            points.push((format!("obstacles[{k}]"), lo));
+            points.push((format!("obstacles[{k}]"), hi));
+        }
+        let coordinate_bound = FORCE_BOUND / 4.0;
+        let mut far = 0;
+        for (path, p) in &points {
+            if p[0].abs() > coordinate_bound || p[1].abs() > coordinate_bound {
+                far += 1;
+                if far <= 10 && !issues.iter().any(|i| &i.path == path) {
+                    issues.push(Issue::new(
+                        path.clone(),
+                        format!("[{}, {}] lies beyond +-2^498 m ({coordinate_bound:.3e} m) of the origin: distances this large overflow when squared; bring it closer", p[0], p[1]),
+                    ));
+                }
+            }
+        }
+        if far > 0 {
+            // The forces below are bounded with the scenario's extent.
+            return;
+        }
+        let finite: Vec<[f64; 2]> = points
+            .iter()
+            .map(|(_, p)| *p)
+            .filter(|p| p[0].is_finite() && p[1].is_finite())
+            .collect();
+        let (lo, hi) = finite.iter().fold(
+            ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
+            |(lo, hi), p| {
+                (
+                    [lo[0].min(p[0]), lo[1].min(p[1])],
+                    [hi[0].max(p[0]), hi[1].max(p[1])],
+                )
+            },
+        );
+        let extent = libm::hypot(hi[0] - lo[0], hi[1] - lo[1]);
+        // Worst-case forces, each within 2^500 N so its square (in every
+        // norm) and the sum of a few stays finite.
+        let sources = 2 * self.obstacles.len();
+        let va = &self.virtual_agent;
+        let goal_pull = va.lambda * extent;
+        if goal_pull > FORCE_BOUND {
+            issues.push(Issue::new(
+                "virtual_agent.lambda",
+                format!("{} is too large: across the scenario's extent of {extent:.3} m the goal pull reaches lambda * extent = {goal_pull:.3e} N, above 2^500 N ({FORCE_BOUND:.3e}), where the virtual agent's velocity overflows when squared; lower lambda", va.lambda),
+            ));
+        }
+        let peers = self.robots.count.saturating_sub(1);
+        for (path, rep, n, what) in [
+            (
+                "repulsion.robot",
+                &self.repulsion.robot,
+                peers,
+                "peers (robots.count - 1)",
+            ),
+            (
+                "repulsion.obstacle",
+                &self.repulsion.obstacle,
+                sources,
+                "obstacle blocks",
+            ),
+            (
+                "virtual_agent.obstacle_repulsion",
+                &va.obstacle_repulsion,
+                sources,
+                "obstacle blocks",
+            ),
+        ] {
+            let total = n as f64 * repulsion_peak(rep);
+            if total > FORCE_BOUND {
+                let field = if rep.k >= rep.s { "k" } else { "s" };
+                issues.push(Issue::new(
+                    format!("{path}.{field}"),
+                    format!("is too large: with {n} {what} pushing at their peak of {:.3e} N each, the force reaches {total:.3e} N, above 2^500 N ({FORCE_BOUND:.3e}), where it overflows when squared; lower k or s", repulsion_peak(rep)),
+                ));
+            }
+        }
+        if let Some(p) = fpf {
+            // |dU/dd| <= gain * 2 (s1 + kv s2) max tanh sech^2, and
+            // max tanh(x) sech^2(x) = 2 / (3 sqrt 3).
+            let peak = p.gain * 2.0 * (p.s1 + p.kv * p.s2) * (2.0 / (3.0 * 3f64.sqrt()));
+            if peak > FORCE_BOUND {
+                let field = if p.gain >= p.kv && p.gain >= p.s2 {
+                    "fpf.gain"
+                } else if self.fpf.radius.is_some() && p.s2 >= p.kv {
+                    "fpf.radius"
+                } else if p.kv >= p.s2 {
+                    "fpf.kv"
+                } else {
+                    "fpf.s2"
+                };
+                issues.push(Issue::new(
+                    field,
+                    format!("is too large: the FPF's force peaks at gain * 2 (s1 + kv s2) * 0.385 = {peak:.3e} N, above 2^500 N ({FORCE_BOUND:.3e}), where it overflows when squared; lower gain, kv or s2 (or raise radius)"),
+                ));
+            }
+        }
     }
 
     /// A passage whose gap no robot fits through (`2 robots.radius`);
@@ -997,6 +1214,24 @@ fn pull_clearance(model: &Model) -> f64 {
         .map(|k| span * k as f64 / n as f64)
         .find(|&d| rep.in_range(d) && rep.magnitude(d) > pull)
         .map_or(0.0, |d| d + span / n as f64)
+}
+
+/// The bound on worst-case force magnitudes (N), spreads (1/m) and
+/// distances (m), 2^500 (about 3.3e150): its square, 2^1000, leaves a factor
+/// 2^24 below f64's overflow at 2^1024 for the sums of squares in norms and
+/// of forces over sources (docs/scenarios.md, "Physical bounds").
+pub const FORCE_BOUND: f64 = 3.273_390_607_896_142e150;
+
+/// The largest force magnitude of a repulsion over every distance:
+/// `k s` at contact for the exponential, `2 k s` for the inverse square,
+/// and `k s sqrt(2) e^(-1/2)` at `s d = 1 / sqrt 2` for the Gaussian.
+fn repulsion_peak(r: &Repulsion) -> f64 {
+    use crate::field::RepulsionForm;
+    match r.form {
+        RepulsionForm::Exponential => r.k * r.s,
+        RepulsionForm::InverseSquare => 2.0 * r.k * r.s,
+        RepulsionForm::Gaussian => r.k * r.s * std::f64::consts::SQRT_2 * libm::exp(-0.5),
+    }
 }
 
 /// What a successful [`Scenario::check`] built: nothing is computed twice.

@@ -309,3 +309,120 @@ fn validate_refuses_what_simulate_would_refuse() {
     assert!(e.to_string().contains("fpf"), "{e}");
     assert!(s.compile().is_err());
 }
+
+/// The narrow passage with `from` replaced by `to` (once), and its issues.
+fn issues_with(from: &str, to: &str) -> Vec<String> {
+    let b = base();
+    assert!(b.contains(from), "{from} not in the base scenario");
+    issues(&b.replacen(from, to, 1))
+}
+
+#[test]
+fn a_cutoff_shorter_than_the_contact_distance_is_refused() {
+    // Obstacles: contact at robots.radius = 0.05 m.
+    let i = issues_with("k = 1.0\ns = 8.0", "k = 1.0\ns = 8.0\ncutoff = 1e-300");
+    assert!(
+        has(
+            &i,
+            "repulsion.obstacle.cutoff",
+            "shorter than the contact distance"
+        ),
+        "{i:?}"
+    );
+    assert!(has(&i, "repulsion.obstacle.cutoff", ">= 0.05 m"), "{i:?}");
+    // Peers: contact at 2 robots.radius = 0.1 m; 0.08 is above one radius.
+    let i = issues_with("k = 0.3\ns = 2.5", "k = 0.3\ns = 2.5\ncutoff = 0.08");
+    assert!(has(&i, "repulsion.robot.cutoff", ">= 0.1 m"), "{i:?}");
+    // At the contact distance it is accepted.
+    assert_eq!(
+        issues_with("k = 1.0\ns = 8.0", "k = 1.0\ns = 8.0\ncutoff = 0.05"),
+        Vec::<String>::new()
+    );
+}
+
+#[test]
+fn a_goal_pull_that_overflows_is_refused() {
+    let i = issues_with("lambda = 0.5", "lambda = 1e300");
+    assert!(has(&i, "virtual_agent.lambda", "too large"), "{i:?}");
+    // 1e140 across the passage's ~10 m is within 2^500 N.
+    assert_eq!(
+        issues_with("lambda = 0.5", "lambda = 1e140"),
+        Vec::<String>::new()
+    );
+}
+
+#[test]
+fn coordinates_whose_distances_overflow_are_refused() {
+    let i = issues_with("goal = [4.0, 0.0]", "goal = [1e308, 1e308]");
+    assert!(
+        has(&i, "virtual_agent.goal", "overflow when squared"),
+        "{i:?}"
+    );
+    // Named once: not also as a goal pull across an infinite extent.
+    assert_eq!(i.len(), 1, "{i:?}");
+    let i = issues_with("[-4.6, 0.5]", "[-4.6, 1e200]");
+    assert!(has(&i, "robots.start[0]", "beyond"), "{i:?}");
+}
+
+#[test]
+fn forces_that_overflow_are_refused_naming_the_field() {
+    let i = issues_with("k = 0.3\ns = 2.5", "k = 1e300\ns = 2.5");
+    assert!(has(&i, "repulsion.robot.k", "4 peers"), "{i:?}");
+    let i = issues_with("gain = 3.0", "gain = 1e300");
+    assert!(has(&i, "fpf.gain", "too large"), "{i:?}");
+    let i = issues_with("kv = 2.0", "kv = 1e300");
+    assert!(has(&i, "fpf.kv", "too large"), "{i:?}");
+    let i = issues_with(
+        "obstacle_repulsion = { form = \"exponential\", k = 0.5",
+        "obstacle_repulsion = { form = \"exponential\", k = 1e300",
+    );
+    assert!(
+        has(&i, "virtual_agent.obstacle_repulsion.k", "obstacle blocks"),
+        "{i:?}"
+    );
+}
+
+#[test]
+fn a_damping_the_euler_step_amplifies_is_refused() {
+    // dt = 0.01: c * dt >= 2 from c = 200 on.
+    let i = issues_with("damping = 3.0", "damping = 200.0");
+    assert!(has(&i, "dynamics.damping", "c * dt < 2"), "{i:?}");
+    assert_eq!(
+        issues_with("damping = 3.0", "damping = 199.0"),
+        Vec::<String>::new()
+    );
+}
+
+#[test]
+fn a_tiny_fpf_radius_is_named_as_too_small() {
+    let b = base().replacen("s1 = 1.0\ns2 = 2.4", "varsigma = 2.4\nradius = 1e-300", 1);
+    let i = issues(&b);
+    assert!(has(&i, "fpf.radius", "too small"), "{i:?}");
+    assert!(has(&i, "fpf.radius", "give a radius of at least"), "{i:?}");
+    assert!(!i.iter().any(|m| m.contains("s1^2")), "{i:?}");
+    let i = issues(&base().replacen("s1 = 1.0\ns2 = 2.4", "s1 = 1e200\ns2 = 2.4e200", 1));
+    assert!(has(&i, "fpf.s2", "too large"), "{i:?}");
+}
+
+#[test]
+fn force_bound_is_two_to_the_500() {
+    assert_eq!(formation::scenario::FORCE_BOUND, 2f64.powi(500));
+}
+
+#[test]
+fn every_shipped_scenario_is_within_the_physical_bounds() {
+    let dir = common::scenarios_dir();
+    let mut files = Vec::new();
+    for sub in [dir.clone(), dir.join("maps"), dir.join("stress")] {
+        for e in std::fs::read_dir(&sub).unwrap() {
+            let p = e.unwrap().path();
+            if p.extension().is_some_and(|x| x == "toml") {
+                files.push(p);
+            }
+        }
+    }
+    assert!(files.len() >= 15, "{files:?}");
+    for p in files {
+        Scenario::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    }
+}
