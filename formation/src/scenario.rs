@@ -384,7 +384,30 @@ pub const REACH_FRACTION: f64 = 0.05;
 impl Scenario {
     /// Parses TOML text (no validation).
     pub fn from_toml(text: &str) -> Result<Scenario, String> {
-        toml::from_str(text).map_err(|e| e.to_string())
+        toml::from_str(text).map_err(|e| {
+            let message = e.to_string();
+            // An obstacle is read whole before its `type` picks the variant,
+            // so toml can only point at its `[[obstacles]]` header: name
+            // which obstacle it is.
+            let Some(span) = e.span() else {
+                return message;
+            };
+            let here = text.get(span.start..).and_then(|t| t.lines().next());
+            if !here.is_some_and(|l| l.trim() == "[[obstacles]]") {
+                return message;
+            }
+            // toml points at the list's first header whichever entry is
+            // wrong: read the entries one by one to find it.
+            let bad = text.parse::<toml::Table>().ok().and_then(|t| {
+                let list = t.get("obstacles")?.as_array()?.clone();
+                list.into_iter()
+                    .position(|o| o.try_into::<Obstacle>().is_err())
+            });
+            match bad {
+                Some(k) => format!("obstacles[{k}]: {message}"),
+                None => message,
+            }
+        })
     }
 
     /// Reads, parses and validates a scenario file.
@@ -773,9 +796,30 @@ impl Scenario {
             points.push(("robots.random.max".into(), rs.max));
         }
         for (k, o) in self.obstacles.iter().enumerate() {
-            let (lo, hi) = o.bounds();
-            points.push((format!("obstacles[{k}]"), lo));
-            points.push((format!("obstacles[{k}]"), hi));
+            if let Obstacle::Passage {
+                from,
+                to,
+                thickness,
+                gap,
+                gap_offset,
+            } = o
+            {
+                // Its blocks are computed from these numbers (and are
+                // absent when the line's length overflows): bound them.
+                points.push((format!("obstacles[{k}].from"), *from));
+                points.push((format!("obstacles[{k}].to"), *to));
+                for (name, x) in [
+                    ("thickness", thickness),
+                    ("gap", gap),
+                    ("gap_offset", gap_offset),
+                ] {
+                    points.push((format!("obstacles[{k}].{name}"), [*x, 0.0]));
+                }
+            } else {
+                let (lo, hi) = o.bounds();
+                points.push((format!("obstacles[{k}]"), lo));
+                points.push((format!("obstacles[{k}]"), hi));
+            }
         }
         let coordinate_bound = FORCE_BOUND / 4.0;
         let mut far = 0;

@@ -426,3 +426,26 @@ fn every_shipped_scenario_is_within_the_physical_bounds() {
         Scenario::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     }
 }
+
+#[test]
+fn a_passage_whose_length_overflows_is_refused() {
+    // Found by tests/fuzz_scenarios.rs: its blocks could not be computed,
+    // so its bounds were empty and the agent's state went NaN.
+    let text = std::fs::read_to_string(common::scenarios_dir().join("passage.toml"))
+        .unwrap()
+        .replacen("to = [0.0, 3.0]", "to = [0.0, 3e154]", 1);
+    let i = issues(&text);
+    assert!(has(&i, "obstacles[0].to", "overflow when squared"), "{i:?}");
+}
+
+#[test]
+fn a_malformed_obstacle_is_named_by_its_index() {
+    // toml points only at the obstacle's header; the message says which.
+    let text = base().replacen(
+        "vertices = [[-0.15, -3.0]",
+        "vertices = [[], [-0.15, -3.0]",
+        1,
+    );
+    let e = Scenario::from_toml(&text).expect_err("malformed");
+    assert!(e.starts_with("obstacles[1]: "), "{e}");
+}
