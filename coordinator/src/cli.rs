@@ -190,9 +190,9 @@ pub struct DesignMapArgs {
     /// A wanted formation radius R (m): also print s1 = Rs / R and s2 = varsigma s1.
     #[arg(long)]
     pub radius: Option<f64>,
-    /// Output format.
-    #[arg(long, value_enum, default_value_t = Format::Text)]
-    pub format: Format,
+    /// Output format (default text); with --plot, only printed when given.
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
     /// Draw the map over the grid into FILE (.svg, or .png) — the paper's Fig. F02.
     #[arg(long, value_name = "FILE")]
     pub plot: Option<PathBuf>,
@@ -417,9 +417,27 @@ fn print_route_summary(m: &formation::metrics::Metrics) {
 
 fn design_map_cmd(a: DesignMapArgs) -> Result<i32, Failure> {
     if let Some(p) = &a.plot {
+        // The figure is SVG or PNG; any other name would get one of them
+        // under a misleading extension.
+        let ext = p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+        if !matches!(ext.as_deref(), Some("svg" | "png")) {
+            return Err(Failure::new(
+                exit::INVALID_INPUT,
+                anyhow::anyhow!(
+                    "--plot {}: the figure is written as SVG or PNG; name the file .svg or .png",
+                    p.display()
+                ),
+            ));
+        }
         plots::design_map_plot(p, a.kv, a.varsigma).map_err(plot_failure)?;
         eprintln!("design map drawn to {}", p.display());
     }
+    // With --plot the figure is the output; the numbers only when asked.
+    let format = match (a.format, &a.plot) {
+        (Some(f), _) => f,
+        (None, None) => Format::Text,
+        (None, Some(_)) => return Ok(exit::OK),
+    };
     let single = a.kv.count == 1 && a.varsigma.count == 1;
     if single {
         let rs = design_map::scaled_radius(a.kv.start, a.varsigma.start)
@@ -431,7 +449,7 @@ fn design_map_cmd(a: DesignMapArgs) -> Result<i32, Failure> {
             ),
             None => None,
         };
-        match a.format {
+        match format {
             Format::Text => {
                 println!(
                     "kv = {}, varsigma = {}: Rs = {rs:.12}",
@@ -458,9 +476,19 @@ fn design_map_cmd(a: DesignMapArgs) -> Result<i32, Failure> {
         return Ok(exit::OK);
     }
     let grid = design_map::grid(&a.kv, &a.varsigma);
-    match a.format {
+    match format {
         Format::Json => println!("{}", serde_json::to_string(&grid).unwrap_or_default()),
-        Format::Csv | Format::Text => {
+        Format::Text => {
+            println!("{:>14} {:>14} {:>16}", "kv", "varsigma", "Rs");
+            for p in &grid {
+                let rs = p
+                    .radius_scaled
+                    .map(|r| format!("{r:.12}"))
+                    .unwrap_or_else(|| "no ring".into());
+                println!("{:>14} {:>14} {rs:>16}", p.kv, p.varsigma);
+            }
+        }
+        Format::Csv => {
             println!("kv,varsigma,radius_scaled");
             for p in &grid {
                 println!(

@@ -454,3 +454,113 @@ fn misleading_error_texts_now_say_what_to_give() {
     r.expect_code(2);
     assert!(r.stderr.contains("`-1` is not a robot id"), "{r}");
 }
+
+#[test]
+fn design_map_plot_prints_no_numbers_and_refuses_other_extensions() {
+    let d = temp_dir("dmplot");
+    let svg = d.join("map.svg");
+    let r = coordinator(&[
+        "design-map",
+        "--kv",
+        "1.5:2.5:5",
+        "--varsigma",
+        "1.5:2.5:5",
+        "--plot",
+        svg.to_str().unwrap(),
+    ]);
+    r.expect_code(0);
+    assert_eq!(r.stdout, "", "{r}");
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+    // Asked for, the numbers come too.
+    let r = coordinator(&[
+        "design-map",
+        "--kv",
+        "1.5:2.5:5",
+        "--varsigma",
+        "1.5:2.5:5",
+        "--plot",
+        svg.to_str().unwrap(),
+        "--format",
+        "csv",
+    ]);
+    r.expect_code(0);
+    assert_eq!(r.stdout.lines().count(), 1 + 25, "{r}");
+    // An SVG named .jpg would mislead every viewer: refused, nothing written.
+    let jpg = d.join("map.jpg");
+    let r = coordinator(&[
+        "design-map",
+        "--kv",
+        "2",
+        "--varsigma",
+        "2.4",
+        "--plot",
+        jpg.to_str().unwrap(),
+    ]);
+    r.expect_code(2);
+    assert!(r.stderr.contains(".svg or .png"), "{r}");
+    assert!(!jpg.exists());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn design_map_text_of_a_grid_is_a_table_not_csv() {
+    let r = coordinator(&["design-map", "--kv", "0.8:2:3", "--varsigma", "2:2.4:2"]);
+    r.expect_code(0);
+    let lines: Vec<&str> = r.stdout.lines().collect();
+    assert_eq!(lines.len(), 1 + 6, "{r}");
+    assert!(!r.stdout.contains(','), "{r}");
+    assert_eq!(
+        lines[0].split_whitespace().collect::<Vec<_>>(),
+        ["kv", "varsigma", "Rs"]
+    );
+    // kv = 0.8 has no ring; kv = 2, varsigma = 2.4 is the paper's 0.805.
+    assert!(lines[1].contains("no ring"), "{r}");
+    assert!(lines.iter().any(|l| l.contains("0.8052038859")), "{r}");
+}
+
+#[test]
+fn control_characters_in_names_are_escaped_in_errors() {
+    let d = temp_dir("ctrl");
+    let p = d.join("bad\u{1b}[31mred.toml");
+    let r = coordinator(&["validate", p.to_str().unwrap()]);
+    assert_ne!(r.code(), Some(0), "{r}");
+    assert!(!r.stderr.contains('\u{1b}'), "{:?}", r.stderr);
+    assert!(r.stderr.contains("bad\\u{1b}[31mred.toml"), "{r}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn meaningless_physics_is_invalid_input_naming_the_field() {
+    let d = temp_dir("physics");
+    let base = std::fs::read_to_string(scenario("narrow_passage.toml")).unwrap();
+    for (from, to, field) in [
+        ("lambda = 0.5", "lambda = 1e300", "virtual_agent.lambda"),
+        (
+            "goal = [4.0, 0.0]",
+            "goal = [1e308, 1e308]",
+            "virtual_agent.goal",
+        ),
+        (
+            "k = 1.0\ns = 8.0",
+            "k = 1.0\ns = 8.0\ncutoff = 1e-300",
+            "repulsion.obstacle.cutoff",
+        ),
+    ] {
+        let p = d.join("bad.toml");
+        std::fs::write(&p, base.replacen(from, to, 1)).unwrap();
+        for cmd in ["validate", "simulate"] {
+            let out = d.join("out");
+            let r = coordinator(
+                &[cmd, p.to_str().unwrap(), "--out", out.to_str().unwrap()]
+                    [..if cmd == "validate" { 2 } else { 4 }],
+            );
+            r.expect_code(2);
+            assert!(r.stderr.contains(field), "{r}");
+            assert!(
+                !out.join("metrics.json").exists(),
+                "{cmd} {field}: a run started"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
