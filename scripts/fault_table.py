@@ -10,8 +10,13 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 B = os.path.join(ROOT, "target", "release")
 SC = os.path.join(ROOT, "scenarios")
 TMP = tempfile.mkdtemp(prefix="fpf-faults-")
-# The runs' outputs (about 130 MB) go when the script ends, however it ends.
+# The runs' outputs (about 130 MB) go when the script ends, however it ends:
+# atexit runs on a normal end, an error and Ctrl-C; SIGTERM and SIGHUP would
+# end Python without it, so they exit through it (subprocess.run kills its
+# child on the way out).
 atexit.register(shutil.rmtree, TMP, True)
+for _sig in (signal.SIGTERM, signal.SIGHUP):
+    signal.signal(_sig, lambda sig, _frame: sys.exit(128 + sig))
 n = 0
 
 

@@ -2,7 +2,8 @@
 //! main job, the outside kill of a launched robot, and the Rerun check's
 //! message where Rerun is absent. (`scripts/figures.sh` rewrites the
 //! committed figures and `scripts/fault_table.py` runs every fault for
-//! minutes; both are run by hand, see docs/faults.md.)
+//! minutes; both are run by hand, see docs/faults.md. Only the fault
+//! table's clean-up when terminated is tested here, seconds into it.)
 
 use e2e_tests::*;
 use std::process::Command;
@@ -128,4 +129,44 @@ fn launch_script_reads_the_robot_count_from_any_toml_form() {
         Some(5)
     );
     assert_clean(&rid);
+}
+
+#[test]
+fn fault_table_removes_its_temporary_files_when_terminated() {
+    // TMPDIR is where the script makes its fpf-faults-* directory.
+    let tmp = temp_dir("ft-tmp");
+    let mut child = start(
+        Command::new(root().join("scripts/fault_table.py"))
+            .env("TMPDIR", &tmp)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null()),
+    );
+    let ours = || -> Vec<std::path::PathBuf> {
+        std::fs::read_dir(&tmp)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| {
+                p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with("fpf-faults-")
+            })
+            .collect()
+    };
+    let end = Instant::now() + Duration::from_secs(30);
+    while ours().is_empty() {
+        assert!(
+            Instant::now() < end,
+            "no fpf-faults-* directory in {}",
+            tmp.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Into its first run, with outputs on disk.
+    std::thread::sleep(Duration::from_millis(1500));
+    signal(child.id(), libc::SIGTERM);
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(128 + libc::SIGTERM), "{status:?}");
+    assert_eq!(ours(), Vec::<std::path::PathBuf>::new());
+    let _ = std::fs::remove_dir_all(&tmp);
 }
