@@ -408,7 +408,7 @@ fn run_over<L: CoordinatorLink>(
         .map_err(|e| Failure::new(exit::OUTPUT, e))?;
     metrics.route = planner.metrics();
     metrics.stall = end.stall;
-    let runtime = runtime_metrics(cfg, figures, codes, &metrics);
+    let runtime = runtime_metrics(cfg, &figures, codes, &metrics);
     let mut value = serde_json::to_value(&metrics).unwrap_or_default();
     value["runtime"] = serde_json::to_value(&runtime).unwrap_or_default();
     let path = dir
@@ -425,13 +425,16 @@ fn run_over<L: CoordinatorLink>(
 
 /// The runtime's figures of a finished run, with each failure's
 /// re-formation time taken from the formation's metrics.
+/// Also what a checkpoint writes, with the figures so far and no exit
+/// codes yet; the latencies are copied to be ranked (O(ticks) a second).
 fn runtime_metrics(
     cfg: &RunConfig,
-    mut figures: crate::session::SessionFigures,
+    figures: &crate::session::SessionFigures,
     codes: std::collections::BTreeMap<String, Option<i32>>,
     metrics: &Metrics,
 ) -> RuntimeMetrics {
-    for f in &mut figures.failures {
+    let mut failures = figures.failures.clone();
+    for f in &mut failures {
         f.reformation_ticks = metrics
             .membership
             .iter()
@@ -448,13 +451,13 @@ fn runtime_metrics(
             0
         },
         join_s: figures.join_s,
-        tick_latency_us: Latency::of(&mut figures.latencies),
+        tick_latency_us: Latency::of(&mut figures.latencies.clone()),
         windowed_ticks_per_second: WindowedRate::of(&figures.tick_starts, RATE_WINDOW),
         reports: (figures.report_counts.iter().enumerate())
             .map(|(i, c)| (i.to_string(), *c))
             .collect(),
-        failures: figures.failures,
-        rejoins: figures.rejoins,
+        failures,
+        rejoins: figures.rejoins.clone(),
         notify_shortfalls: figures.shortfalls,
         robot_exit_codes: codes,
     }
@@ -508,7 +511,11 @@ fn tick_loop<L: CoordinatorLink>(
         }
         // Every second, and at each member removed (a failure event).
         let event = s.figures.failures.len() != failures;
-        if let Err(e) = dir.checkpoint_due(rec, event) {
+        let runtime = |m: &Metrics| {
+            let r = runtime_metrics(cfg, &s.figures, Default::default(), m);
+            Some(("runtime", serde_json::to_value(&r).unwrap_or_default()))
+        };
+        if let Err(e) = dir.checkpoint_due_with(rec, event, runtime) {
             tracing::warn!(tick, "metrics.json checkpoint not written: {e}");
         }
         va = planner.step(model, &s.snapshot(va));

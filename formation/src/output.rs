@@ -553,9 +553,29 @@ impl OutputDir {
     /// A checkpoint: flushes the trace files and writes `metrics.json`
     /// with what `rec` measured so far (`"complete": false`).
     pub fn checkpoint(&mut self, rec: &mut Recorder) -> Result<(), OutputError> {
+        self.checkpoint_with(rec, |_| None)
+    }
+
+    /// [`OutputDir::checkpoint`] with one more top-level section built
+    /// from the partial metrics, `(key, value)`: the multi-process
+    /// runtime's `runtime` section as measured so far.
+    pub fn checkpoint_with(
+        &mut self,
+        rec: &mut Recorder,
+        section: impl FnOnce(&Metrics) -> Option<(&'static str, serde_json::Value)>,
+    ) -> Result<(), OutputError> {
         rec.flush().map_err(io_err(&self.dir.join("trace.csv")))?;
         let m = rec.partial_metrics(self.started.elapsed().as_secs_f64());
-        self.write_metrics(&m)?;
+        match section(&m) {
+            Some((key, extra)) => {
+                let mut value = serde_json::to_value(&m).unwrap_or_default();
+                value[key] = extra;
+                self.write_metrics(&value)?;
+            }
+            None => {
+                self.write_metrics(&m)?;
+            }
+        }
         self.last_checkpoint = Some(Instant::now());
         Ok(())
     }
@@ -564,11 +584,22 @@ impl OutputDir {
     /// [`CHECKPOINT_EVERY`] has passed since the last one; call once per
     /// tick. Returns whether it wrote.
     pub fn checkpoint_due(&mut self, rec: &mut Recorder, event: bool) -> Result<bool, OutputError> {
+        self.checkpoint_due_with(rec, event, |_| None)
+    }
+
+    /// [`OutputDir::checkpoint_due`] with [`OutputDir::checkpoint_with`]'s
+    /// extra section, built only when a checkpoint is due.
+    pub fn checkpoint_due_with(
+        &mut self,
+        rec: &mut Recorder,
+        event: bool,
+        section: impl FnOnce(&Metrics) -> Option<(&'static str, serde_json::Value)>,
+    ) -> Result<bool, OutputError> {
         let since = self.last_checkpoint.unwrap_or(self.started).elapsed();
         if !event && since < CHECKPOINT_EVERY {
             return Ok(false);
         }
-        self.checkpoint(rec).map(|()| true)
+        self.checkpoint_with(rec, section).map(|()| true)
     }
 }
 

@@ -346,7 +346,21 @@ fn robots_stop_when_the_coordinator_dies_and_the_id_can_be_reused() {
     // What it measured up to its last checkpoint survived it.
     let m = metrics(&out);
     assert_eq!(m["complete"], false, "{m:#}");
-    assert!(m["ticks"].as_u64().unwrap() > 0, "{m:#}");
+    let ticks = m["ticks"].as_u64().unwrap();
+    assert!(ticks > 0, "{m:#}");
+    // With the runtime's figures up to that checkpoint: every robot's
+    // reports and a latency for the ticks so far.
+    let rt = &m["runtime"];
+    assert_eq!(rt["run_id"], rid.as_str(), "{m:#}");
+    let reports = rt["reports"].as_object().expect("reports");
+    assert_eq!(reports.len(), 5, "{rt:#}");
+    for (id, n) in reports {
+        assert!(n.as_u64().unwrap() > 0, "robot {id}: {rt:#}");
+    }
+    assert!(
+        rt["tick_latency_us"]["max"].as_f64().unwrap() > 0.0,
+        "{rt:#}"
+    );
     // The same id runs again.
     let out2 = temp_dir("cdeath2");
     run(
