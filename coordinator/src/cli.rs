@@ -419,7 +419,10 @@ fn design_map_cmd(a: DesignMapArgs) -> Result<i32, Failure> {
     if let Some(p) = &a.plot {
         // The figure is SVG or PNG; any other name would get one of them
         // under a misleading extension.
-        let ext = p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+        let ext = p
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase);
         if !matches!(ext.as_deref(), Some("svg" | "png")) {
             return Err(Failure::new(
                 exit::INVALID_INPUT,
