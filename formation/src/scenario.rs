@@ -393,7 +393,7 @@ impl Scenario {
                 return message;
             };
             let here = text.get(span.start..).and_then(|t| t.lines().next());
-            if !here.is_some_and(|l| l.trim() == "[[obstacles]]") {
+            if here.is_none_or(|l| l.trim() != "[[obstacles]]") {
                 return message;
             }
             // toml points at the list's first header whichever entry is
