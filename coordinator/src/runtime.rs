@@ -408,7 +408,8 @@ fn run_over<L: CoordinatorLink>(
         .map_err(|e| Failure::new(exit::OUTPUT, e))?;
     metrics.route = planner.metrics();
     metrics.stall = end.stall;
-    let runtime = runtime_metrics(cfg, &figures, codes, &metrics);
+    let latency = Latency::of(&mut figures.latencies.clone());
+    let runtime = runtime_metrics(cfg, &figures, codes, &metrics, latency);
     let mut value = serde_json::to_value(&metrics).unwrap_or_default();
     value["runtime"] = serde_json::to_value(&runtime).unwrap_or_default();
     let path = dir
@@ -426,12 +427,13 @@ fn run_over<L: CoordinatorLink>(
 /// The runtime's figures of a finished run, with each failure's
 /// re-formation time taken from the formation's metrics.
 /// Also what a checkpoint writes, with the figures so far and no exit
-/// codes yet; the latencies are copied to be ranked (O(ticks) a second).
+/// codes yet ([`CheckpointLatency`]).
 fn runtime_metrics(
     cfg: &RunConfig,
     figures: &crate::session::SessionFigures,
     codes: std::collections::BTreeMap<String, Option<i32>>,
     metrics: &Metrics,
+    tick_latency_us: Latency,
 ) -> RuntimeMetrics {
     let mut failures = figures.failures.clone();
     for f in &mut failures {
@@ -451,7 +453,7 @@ fn runtime_metrics(
             0
         },
         join_s: figures.join_s,
-        tick_latency_us: Latency::of(&mut figures.latencies.clone()),
+        tick_latency_us,
         windowed_ticks_per_second: WindowedRate::of(&figures.tick_starts, RATE_WINDOW),
         reports: (figures.report_counts.iter().enumerate())
             .map(|(i, c)| (i.to_string(), *c))
@@ -460,6 +462,27 @@ fn runtime_metrics(
         rejoins: figures.rejoins.clone(),
         notify_shortfalls: figures.shortfalls,
         robot_exit_codes: codes,
+    }
+}
+
+/// The tick latencies' percentiles for checkpoints, ranked again only
+/// once the ticks have doubled since: ranking them all every second would
+/// cost O(n log n) each time (about 30 ms at a million ticks, 450 ms at
+/// ten million), this costs O(n log n) over the whole run, and a
+/// checkpoint's percentiles cover at least half its ticks.
+#[derive(Default)]
+struct CheckpointLatency {
+    ranked: usize,
+    latency: Latency,
+}
+
+impl CheckpointLatency {
+    fn of(&mut self, samples: &[f64]) -> Latency {
+        if samples.len() >= 2 * self.ranked.max(1) {
+            self.latency = Latency::of(&mut samples.to_vec());
+            self.ranked = samples.len();
+        }
+        self.latency
     }
 }
 
@@ -485,6 +508,7 @@ fn tick_loop<L: CoordinatorLink>(
     let stop = signals::install();
     let mut tick = 0u64;
     let mut stall = None;
+    let mut checkpoint_latency = CheckpointLatency::default();
     let reason = loop {
         s.admit(tick)?;
         let snap = s.snapshot(va);
@@ -512,7 +536,8 @@ fn tick_loop<L: CoordinatorLink>(
         // Every second, and at each member removed (a failure event).
         let event = s.figures.failures.len() != failures;
         let runtime = |m: &Metrics| {
-            let r = runtime_metrics(cfg, &s.figures, Default::default(), m);
+            let latency = checkpoint_latency.of(&s.figures.latencies);
+            let r = runtime_metrics(cfg, &s.figures, Default::default(), m, latency);
             Some(("runtime", serde_json::to_value(&r).unwrap_or_default()))
         };
         if let Err(e) = dir.checkpoint_due_with(rec, event, runtime) {
