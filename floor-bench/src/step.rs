@@ -241,7 +241,7 @@ pub(crate) fn run_step(cfg: &Config, scenario: &Scenario) -> io::Result<Report> 
     }
     let spawn_s = t0.elapsed().as_secs_f64();
     let mut va = sim.va;
-    let mut robots = sim.robots.clone();
+    let mut robots = sim.robots().to_vec();
     let mut planner = sim.planner.clone();
     let mut grid = formation::dynamics::NeighbourGrid::default();
     let cutoff = model.robot_repulsion.cutoff;

@@ -82,6 +82,31 @@ impl FaultPlan {
     pub fn restart_pending(&self, tick: u64) -> bool {
         self.restarts.iter().any(|f| f.tick >= tick)
     }
+
+    /// The robots killed when `tick` begins.
+    pub fn kills_at(&self, tick: u64) -> impl Iterator<Item = usize> + '_ {
+        at(&self.kills, tick)
+    }
+
+    /// The robots started again at `tick`.
+    pub fn restarts_at(&self, tick: u64) -> impl Iterator<Item = usize> + '_ {
+        at(&self.restarts, tick)
+    }
+
+    /// Whether a kill or a restart happens at `tick` (a failure event).
+    pub fn event_at(&self, tick: u64) -> bool {
+        self.kills_at(tick)
+            .chain(self.restarts_at(tick))
+            .next()
+            .is_some()
+    }
+}
+
+fn at(faults: &[Kill], tick: u64) -> impl Iterator<Item = usize> + '_ {
+    faults
+        .iter()
+        .filter(move |f| f.tick == tick)
+        .map(|f| f.robot as usize)
 }
 
 /// How many times one robot can be restarted in a run. The multi-process

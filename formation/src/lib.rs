@@ -32,6 +32,7 @@ pub mod metrics;
 pub mod obstacle;
 pub mod output;
 pub mod point;
+pub mod roster;
 pub mod route;
 pub mod safety;
 pub mod scenario;

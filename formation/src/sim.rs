@@ -7,6 +7,7 @@ use crate::dynamics::{
     step_robot_detailed, AgentState, Model, NeighbourGrid, SliceSnapshot, Snapshot, Trailed,
 };
 use crate::metrics::{side_cv, Metrics};
+use crate::roster::Roster;
 use crate::scenario::{Issues, Scenario, Stop};
 use std::path::Path;
 use std::time::Instant;
@@ -100,9 +101,8 @@ pub struct Simulation {
     pub tick: u64,
     /// The virtual agent.
     pub va: AgentState,
-    /// Robots by slot (`None`: not a member).
-    pub robots: Vec<Option<AgentState>>,
-    next: Vec<Option<AgentState>>,
+    /// Who is in the run ([`crate::roster`] has the rules).
+    pub roster: Roster,
     /// What each robot's last step did ([`crate::dynamics::step_flags`]).
     pub flags: Vec<u32>,
     /// The virtual agent's route follower.
@@ -120,10 +120,9 @@ impl Simulation {
             model,
             tick: 0,
             va: init.va,
-            next: init.robots.clone(),
             flags: vec![0; init.robots.len()],
             planner,
-            robots: init.robots,
+            roster: Roster::new(init.robots),
             grid: NeighbourGrid::default(),
             near: Vec::new(),
         })
@@ -131,27 +130,26 @@ impl Simulation {
 
     /// The snapshot of the current tick.
     pub fn snapshot(&self) -> SliceSnapshot<'_> {
-        SliceSnapshot {
-            va: self.va,
-            robots: &self.robots,
-        }
+        self.roster.snapshot(self.va)
     }
 
-    /// Removes a robot from the membership (it is absent from the current
-    /// snapshot on).
-    pub fn remove(&mut self, id: usize) {
-        if let Some(slot) = self.robots.get_mut(id) {
-            *slot = None;
-        }
+    /// The robots by slot (`None`: not a member).
+    pub fn robots(&self) -> &[Option<AgentState>] {
+        self.roster.states()
     }
 
     /// Advances every member and the virtual agent by one tick (Jacobi: all
     /// from the current snapshot, which carries the agent's trail).
     pub fn step(&mut self) {
-        let plain = SliceSnapshot {
-            va: self.va,
-            robots: &self.robots,
-        };
+        self.step_removing(std::iter::empty());
+    }
+
+    /// [`Simulation::step`], with the robots of `failed` removed in this
+    /// tick: they step (their flags are recorded) and are absent from the
+    /// next snapshot on, last seen in the current one.
+    pub fn step_removing(&mut self, failed: impl IntoIterator<Item = usize>) {
+        // Every slot's next state is written below: no clearing needed.
+        let (plain, next) = self.roster.split(self.va);
         let snap = Trailed {
             snap: &plain,
             trail: self.planner.trail(),
@@ -161,8 +159,9 @@ impl Simulation {
         if let Some(c) = cutoff {
             self.grid.rebuild(&snap, c);
         }
-        for id in 0..self.robots.len() {
-            let step = match (self.robots[id], cutoff) {
+        let slots = plain.robots.len();
+        for id in 0..slots {
+            let step = match (plain.robot(id), cutoff) {
                 (None, _) => None,
                 // With a cut-off: the members near each robot from a grid,
                 // bit-identical to the full scan a robot process does.
@@ -170,15 +169,16 @@ impl Simulation {
                     self.grid.near(me.pos, &mut self.near);
                     step_robot_detailed(&self.model, &snap, id, self.near.iter().copied())
                 }
-                (Some(_), None) => {
-                    step_robot_detailed(&self.model, &snap, id, 0..self.robots.len())
-                }
+                (Some(_), None) => step_robot_detailed(&self.model, &snap, id, 0..slots),
             };
-            self.next[id] = step.map(|s| s.state);
+            next[id] = step.map(|s| s.state);
             self.flags[id] = step.map_or(0, |s| s.flags);
         }
         let va = self.planner.step(&self.model, &plain);
-        std::mem::swap(&mut self.robots, &mut self.next);
+        for id in failed {
+            self.roster.remove(id);
+        }
+        self.roster.advance();
         self.va = va;
         self.tick += 1;
     }
@@ -186,10 +186,7 @@ impl Simulation {
     /// The stall monitor's verdict on the current snapshot (see
     /// [`AgentPlanner::observe`]); call once per tick before stepping.
     pub fn observe(&mut self, goal_tolerance: f64) -> Option<Stall> {
-        let snap = SliceSnapshot {
-            va: self.va,
-            robots: &self.robots,
-        };
+        let snap = self.roster.snapshot(self.va);
         self.planner
             .observe(&self.model, self.tick, goal_tolerance, &snap)
     }
@@ -245,17 +242,11 @@ pub fn simulate_with_faults(
     let mut dir = OutputDir::create(out, scenario, opts)?;
     let mut rec = dir.recorder(scenario, &sim.model);
     let start = Instant::now();
-    let mut last_seen: Vec<Option<AgentState>> = vec![None; sim.robots.len()];
     let mut stall = None;
     let reason = loop {
-        for r in plan.restarts.iter().filter(|r| r.tick == sim.tick) {
-            let id = r.robot as usize;
-            if let Some(p) = last_seen[id] {
-                sim.robots[id] = Some(AgentState {
-                    pos: p.pos,
-                    vel: nalgebra::Vector2::zeros(),
-                });
-            }
+        for id in plan.restarts_at(sim.tick) {
+            // The plan is validated: a restarted robot was killed before.
+            let _ = sim.roster.rejoin(id);
         }
         let summary = rec.record(&sim.model, sim.tick, &sim.snapshot());
         if let Some(r) = stop_reason(&sim.model, scenario, plan, sim.tick, &sim.snapshot()) {
@@ -269,19 +260,12 @@ pub fn simulate_with_faults(
             break StopReason::Interrupted;
         }
         let tick = sim.tick;
-        // A robot killed now is last seen in this snapshot.
-        for k in plan.kills.iter().filter(|k| k.tick == tick) {
-            last_seen[k.robot as usize] = sim.snapshot().robot(k.robot as usize);
-        }
-        sim.step();
+        // A robot killed when tick k begins misses its report of k: it is
+        // removed in tick k, as the coordinator removes it.
+        sim.step_removing(plan.kills_at(tick));
         rec.note_steps(tick, &sim.flags);
-        for k in plan.kills.iter().filter(|k| k.tick == tick) {
-            sim.remove(k.robot as usize);
-        }
         // Every second, and at each kill and restart (a failure event).
-        let event = plan.kills.iter().any(|k| k.tick == tick)
-            || plan.restarts.iter().any(|r| r.tick == tick);
-        dir.checkpoint_due(&mut rec, event)?;
+        dir.checkpoint_due(&mut rec, plan.event_at(tick))?;
     };
     let wall = start.elapsed().as_secs_f64();
     let mut metrics = rec

@@ -296,7 +296,7 @@ fn reference_with_grid_matches_a_full_scan_for_a_whole_run() {
         robots = next;
         assert_eq!(
             robots.iter().map(|r| bits(*r)).collect::<Vec<_>>(),
-            sim.robots.iter().map(|r| bits(*r)).collect::<Vec<_>>()
+            sim.robots().iter().map(|r| bits(*r)).collect::<Vec<_>>()
         );
         assert_eq!(bits(Some(va)), bits(Some(sim.va)));
     }
@@ -312,7 +312,7 @@ fn a_cut_off_far_beyond_every_pair_changes_nothing() {
         without.step();
     }
     assert_eq!(
-        with.robots.iter().map(|r| bits(*r)).collect::<Vec<_>>(),
-        without.robots.iter().map(|r| bits(*r)).collect::<Vec<_>>()
+        with.robots().iter().map(|r| bits(*r)).collect::<Vec<_>>(),
+        without.robots().iter().map(|r| bits(*r)).collect::<Vec<_>>()
     );
 }

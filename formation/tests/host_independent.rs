@@ -21,7 +21,7 @@ fn digest(rel: &str, ticks: usize) -> String {
         for v in [sim.va.pos.x, sim.va.pos.y, sim.va.vel.x, sim.va.vel.y] {
             h.update(v.to_bits().to_le_bytes());
         }
-        for r in sim.robots.iter().flatten() {
+        for r in sim.robots().iter().flatten() {
             for v in [r.pos.x, r.pos.y, r.vel.x, r.vel.y] {
                 h.update(v.to_bits().to_le_bytes());
             }
