@@ -7,6 +7,7 @@
 //! * [`runtime`]: `coordinator run`'s configuration and entry point;
 //! * [`session`]: one multi-process run (join, ticks, collection, end);
 //! * [`admission`]: the checks every report passes (pure);
+//! * [`liveness`]: who of a tick's members is gone, and why;
 //! * [`supervisor`]: the robot processes a run spawned;
 //! * [`run_metrics`]: the runtime figures in `metrics.json`.
 //! * [`sweep`]: `coordinator sweep`, many reference runs over a grid of values.
@@ -15,6 +16,7 @@ pub mod admission;
 pub mod cli;
 pub mod exit;
 pub mod failure;
+pub mod liveness;
 pub mod output_args;
 pub mod progress;
 pub mod run_metrics;

@@ -13,6 +13,7 @@
 use crate::admission::{Admission, Expect, Verdict};
 use crate::exit;
 use crate::failure::Failure;
+use crate::liveness::{self, exit_text, Pass, Probe, Watch};
 use crate::run_metrics::{Failed, Rejoin};
 use crate::runtime::RunConfig;
 use crate::signals::{self, Stop};
@@ -20,6 +21,7 @@ use crate::supervisor::Supervisor;
 use formation::agent::AgentPlanner;
 use formation::dynamics::SliceSnapshot;
 use formation::metrics::Recorder;
+use formation::roster::{RejoinError, Roster};
 use formation::{AgentState, Model};
 use ipc_types::SnapshotKind;
 use runtime::{CoordinatorLink, GridOrder, SnapshotOut, TransportError};
@@ -40,10 +42,6 @@ const SPAWN_BATCH: u32 = 32;
 /// costs nothing while every robot reports in time.
 const CYCLE: Duration = Duration::from_millis(10);
 
-/// How far into a tick a robot started by someone else may be checked for
-/// a vanished process.
-const FOREIGN_CHECK_AFTER: Duration = Duration::from_millis(20);
-
 /// The run was interrupted (SIGINT or SIGTERM) while collecting.
 #[derive(Debug, Clone, Copy)]
 pub struct Interrupted;
@@ -55,19 +53,6 @@ struct Joiner {
     incarnation: u64,
     pid: u32,
     since: Instant,
-}
-
-/// Who is in the run: states by slot, their incarnations and processes,
-/// and where removed robots were last seen (they rejoin there at rest).
-#[derive(Debug)]
-struct Roster {
-    robots: Vec<Option<AgentState>>,
-    next: Vec<Option<AgentState>>,
-    incarnation: Vec<u64>,
-    pids: Vec<u32>,
-    last_seen: Vec<Option<AgentState>>,
-    /// Bumped on every membership change.
-    generation: u64,
 }
 
 /// What a session measured, for `metrics.json`.
@@ -97,7 +82,11 @@ pub struct Session<'c, L: CoordinatorLink> {
     stop: Stop,
     admission: Admission,
     hash: [u8; 32],
+    /// Who is in the run, by the rules the reference simulator keeps too.
     roster: Roster,
+    /// Each member's process: the incarnation it said hello with, its pid.
+    incarnation: Vec<u64>,
+    pids: Vec<u32>,
     joiners: Vec<Joiner>,
     joined: bool,
     order: GridOrder,
@@ -135,14 +124,9 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
             stop,
             admission: Admission::new(hash, model, capacity),
             hash,
-            roster: Roster {
-                robots: start.to_vec(),
-                next: vec![None; capacity],
-                incarnation: vec![0; capacity],
-                pids: vec![0; capacity],
-                last_seen: vec![None; capacity],
-                generation: 1,
-            },
+            roster: Roster::new(start.to_vec()),
+            incarnation: vec![0; capacity],
+            pids: vec![0; capacity],
             joiners: Vec::new(),
             joined: false,
             order: GridOrder::default(),
@@ -165,10 +149,7 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
 
     /// The snapshot of the current tick, with the virtual agent `va`.
     pub fn snapshot(&self, va: AgentState) -> SliceSnapshot<'_> {
-        SliceSnapshot {
-            va,
-            robots: &self.roster.robots,
-        }
+        self.roster.snapshot(va)
     }
 
     /// The run's configuration.
@@ -196,8 +177,8 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
             for &id in &ids {
                 while let Some(r) = self.link().take_report(id) {
                     if self.admission.is_hello(&r, id) {
-                        self.roster.incarnation[id] = r.incarnation;
-                        self.roster.pids[id] = r.pid;
+                        self.incarnation[id] = r.incarnation;
+                        self.pids[id] = r.pid;
                         if joined.insert(id) {
                             tracing::debug!(robot = id, pid = r.pid, "joined");
                         }
@@ -275,15 +256,17 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         }
         let mut waiting = Vec::new();
         for j in std::mem::take(&mut self.joiners) {
-            if self.roster.robots[j.id].is_some() {
+            match self.roster.rejoin(j.id) {
+                Ok(_) => self.rejoined(j, tick),
                 // The hello of a new process whose predecessor is still a
                 // member: it waits until the predecessor is removed.
-                if j.incarnation != self.roster.incarnation[j.id] {
-                    waiting.push(j);
+                Err(RejoinError::Member(_)) => {
+                    if j.incarnation != self.incarnation[j.id] {
+                        waiting.push(j);
+                    }
                 }
-                continue;
+                Err(e) => tracing::warn!(robot = j.id, "hello ignored: {e}"),
             }
-            self.rejoin(j, tick);
         }
         self.joiners = waiting;
         self.link().refresh();
@@ -312,23 +295,10 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         Ok(())
     }
 
-    /// Admits `j` at rest where its robot was last seen.
-    fn rejoin(&mut self, j: Joiner, tick: u64) {
-        let Some(seen) = self.roster.last_seen[j.id] else {
-            tracing::warn!(
-                robot = j.id,
-                "hello from a robot never seen in this run; ignored"
-            );
-            return;
-        };
-        let r = &mut self.roster;
-        r.robots[j.id] = Some(AgentState {
-            pos: seen.pos,
-            vel: nalgebra::Vector2::zeros(),
-        });
-        r.incarnation[j.id] = j.incarnation;
-        r.pids[j.id] = j.pid;
-        r.generation += 1;
+    /// `j`'s robot rejoined (at rest where it was last seen): its process.
+    fn rejoined(&mut self, j: Joiner, tick: u64) {
+        self.incarnation[j.id] = j.incarnation;
+        self.pids[j.id] = j.pid;
         tracing::info!(robot = j.id, tick, "robot rejoined");
         self.figures.rejoins.push(Rejoin {
             robot: j.id as u32,
@@ -375,23 +345,20 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         model: &Model,
     ) -> Result<Instant, Failure> {
         self.kill_scheduled(tick);
-        let members = self.roster.robots.iter().filter(|r| r.is_some()).count();
+        let members = self.roster.members();
         let t0 = Instant::now();
         self.figures.tick_starts.push(t0);
         self.link().begin_tick(members as u32);
-        let snap = SliceSnapshot {
-            va,
-            robots: &self.roster.robots,
-        };
-        self.order.rebuild(&snap, model.robot_repulsion.cutoff);
+        self.order
+            .rebuild(&self.roster.snapshot(va), model.robot_repulsion.cutoff);
         let out = SnapshotOut {
             tick,
             kind: SnapshotKind::Tick,
-            generation: self.roster.generation,
+            generation: self.roster.generation(),
             hash: &self.hash,
             va,
-            robots: &self.roster.robots,
-            incarnation: &self.roster.incarnation,
+            robots: self.roster.states(),
+            incarnation: &self.incarnation,
             order: self.order.as_slice(),
             trail: planner.trail(),
             follow: planner.following(),
@@ -440,25 +407,18 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         rec: &mut Recorder,
     ) -> Result<(), Interrupted> {
         let mut n_pending = 0;
-        for (p, r) in self.pending.iter_mut().zip(&self.roster.robots) {
+        for (p, r) in self.pending.iter_mut().zip(self.roster.states()) {
             *p = r.is_some();
             n_pending += usize::from(*p);
         }
-        self.roster.next.fill(None);
+        self.roster.begin_step();
         self.removed.clear();
         // The deadline counts from the notification; reports that arrived
         // are always read once more before anyone is declared failed.
-        // Tick 0 may meet robots still settling in after the join: it gets
-        // the join timeout as its deadline.
-        let deadline_ms = self.cfg.deadline;
-        let tick_deadline = if tick == 0 {
-            self.cfg.join_timeout.max(deadline_ms)
-        } else {
-            deadline_ms
-        };
-        let deadline = Instant::now() + tick_deadline;
-        let liveness_at = Instant::now() + deadline_ms / 2;
-        let mut liveness_checked = self.spawned.is_some();
+        let now = Instant::now();
+        let deadline =
+            now + liveness::tick_deadline(tick, self.cfg.deadline, self.cfg.join_timeout);
+        let mut watch = Watch::new(self.spawned.is_some(), t0, now, self.cfg.deadline);
         let mut last_pass = false;
         while n_pending > 0 && !last_pass {
             if self.stop.requested() {
@@ -467,27 +427,31 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
             let (ran_out, last) = self.wait_reports(deadline);
             last_pass = last;
             n_pending -= self.read_reports(tick, va, rec);
-            let mut silent = self.find_exited(&mut n_pending);
-            if self.spawned.is_none()
-                && (self.ids.is_empty() || ran_out)
-                && n_pending > 0
-                && t0.elapsed() >= FOREIGN_CHECK_AFTER
-            {
-                silent += self.find_vanished(&mut n_pending);
-            }
-            if !liveness_checked && n_pending > 0 && Instant::now() >= liveness_at {
-                // Robots started by someone else: one check of the
-                // transport's presence half-way to the deadline.
-                liveness_checked = true;
-                silent += self.find_dead(&mut n_pending);
-            }
-            if silent > 0 {
-                self.link().lower_expected(silent);
+            let pass = Pass {
+                empty: self.ids.is_empty(),
+                ran_out,
+                child_exited: self.spawned.is_some() && self.stop.child_exited(),
+                now: Instant::now(),
+            };
+            let mut probe = Sources {
+                spawned: self.spawned.as_mut(),
+                link: self
+                    .link
+                    .as_ref()
+                    .expect("the link lives until the session ends"),
+            };
+            let gone = watch.check(pass, &mut self.pending, n_pending, &self.pids, &mut probe);
+            if !gone.is_empty() {
+                n_pending -= gone.len();
+                self.link().lower_expected(gone.len() as u32);
+                self.removed.extend(gone);
             }
         }
         self.figures
             .latencies
             .push(t0.elapsed().as_secs_f64() * 1e6);
+        let missed = watch.missed(&self.pending);
+        self.removed.extend(missed);
         self.remove_failed(tick, t0);
         Ok(())
     }
@@ -532,7 +496,7 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         let ids = std::mem::take(&mut self.ids);
         for &id in &ids {
             while let Some(r) = self.link().take_report(id) {
-                if self.admission.is_hello(&r, id) && r.incarnation != self.roster.incarnation[id] {
+                if self.admission.is_hello(&r, id) && r.incarnation != self.incarnation[id] {
                     // A new process of this id: of a dead robot, or of a
                     // member whose old process is gone (the new one holds
                     // the id's lock), admitted once the old one is
@@ -546,13 +510,13 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
                 let expect = Expect {
                     id,
                     tick,
-                    incarnation: self.roster.incarnation[id],
-                    old: self.roster.robots[id],
+                    incarnation: self.incarnation[id],
+                    old: self.roster.state(id),
                     va,
                 };
                 match self.admission.check(&r, expect) {
                     Verdict::Accept(st) => {
-                        self.roster.next[id] = Some(st);
+                        self.roster.set_next(id, Some(st));
                         self.figures.report_counts[id] += 1;
                         rec.note_step(tick, id, r.flags);
                     }
@@ -591,82 +555,11 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         }
     }
 
-    /// Removes pending member `id` as failed for `why`.
-    fn fail_pending(&mut self, id: usize, why: String, n_pending: &mut usize) {
-        self.removed.push((id, why));
-        self.pending[id] = false;
-        *n_pending -= 1;
-    }
-
-    /// Spawned robots that exited are failed at once: checked on their
-    /// SIGCHLD (which also cut the wait short), and when a wait brought
-    /// nothing. They never report: how many were found.
-    fn find_exited(&mut self, n_pending: &mut usize) -> u32 {
-        let wait_empty = self.ids.is_empty();
-        let Some(sup) = self.spawned.as_mut() else {
-            return 0;
-        };
-        if !(self.stop.child_exited() || wait_empty) {
-            return 0;
-        }
-        let mut gone = Vec::new();
-        for (id, p) in self.pending.iter().enumerate() {
-            if *p {
-                if let Some(code) = sup.exited(id as u32) {
-                    gone.push((id, exit_text(code)));
-                }
-            }
-        }
-        let n = gone.len() as u32;
-        for (id, what) in gone {
-            self.fail_pending(id, what, n_pending);
-        }
-        n
-    }
-
-    /// Robots started by someone else whose process is gone (where the
-    /// transport can tell at once).
-    fn find_vanished(&mut self, n_pending: &mut usize) -> u32 {
-        let link = self
-            .link
-            .as_ref()
-            .expect("the link lives until the session ends");
-        let gone: Vec<usize> = (0..self.pending.len())
-            .filter(|&id| self.pending[id] && link.process_gone(id, self.roster.pids[id]))
-            .collect();
-        let cause = link.gone_cause();
-        for &id in &gone {
-            self.fail_pending(id, cause.into(), n_pending);
-        }
-        gone.len() as u32
-    }
-
-    /// Pending robots whose presence the transport saw end.
-    fn find_dead(&mut self, n_pending: &mut usize) -> u32 {
-        let dead = self.link().dead_robots();
-        let cause = self.link().gone_cause();
-        let mut n = 0;
-        for id in dead.into_iter().map(|id| id as usize) {
-            if self.pending.get(id).copied().unwrap_or(false) {
-                self.fail_pending(id, cause.into(), n_pending);
-                n += 1;
-            }
-        }
-        n
-    }
-
     /// Removes every robot that failed in `tick` from the membership.
     fn remove_failed(&mut self, tick: u64, t0: Instant) {
-        for (id, p) in self.pending.iter().enumerate() {
-            if *p {
-                let why = format!("missed the {} ms deadline", self.cfg.deadline.as_millis());
-                self.removed.push((id, why));
-            }
-        }
         let mut removed_any = false;
         for (id, cause) in std::mem::take(&mut self.removed) {
-            self.roster.next[id] = None;
-            self.roster.last_seen[id] = self.roster.robots[id];
+            self.roster.remove(id);
             let (kill_tick, since) = match self.killed_at.remove(&(id as u32)) {
                 Some((k, at)) => (Some(k), at),
                 None => (None, t0),
@@ -681,7 +574,6 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
                 cause,
                 reformation_ticks: None,
             });
-            self.roster.generation += 1;
             removed_any = true;
         }
         if removed_any {
@@ -694,7 +586,7 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
 
     /// The collected states become the current ones.
     pub fn advance(&mut self) {
-        std::mem::swap(&mut self.roster.robots, &mut self.roster.next);
+        self.roster.advance();
     }
 
     /// Ends the run at `tick`: the stop snapshot, the wake-up, the robots
@@ -703,11 +595,11 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         let out = SnapshotOut {
             tick,
             kind: SnapshotKind::Stop,
-            generation: self.roster.generation,
+            generation: self.roster.generation(),
             hash: &self.hash,
             va,
-            robots: &self.roster.robots,
-            incarnation: &self.roster.incarnation,
+            robots: self.roster.states(),
+            incarnation: &self.incarnation,
             order: &[],
             trail: &[],
             follow: &[],
@@ -744,7 +636,7 @@ impl<L: CoordinatorLink> Drop for Session<'_, L> {
         if !self.joined {
             // Robots that joined so far are told to stop (a stop snapshot
             // with no members) when the run ends before its first tick.
-            let capacity = self.roster.robots.len();
+            let capacity = self.roster.slots();
             let (none, zeros) = (vec![None; capacity], vec![0; capacity]);
             let _ = link.publish(&SnapshotOut::stop_unjoined(&self.hash, &none, &zeros));
             let _ = link.wake();
@@ -753,10 +645,24 @@ impl<L: CoordinatorLink> Drop for Session<'_, L> {
     }
 }
 
-/// How a robot process ended, in words.
-pub fn exit_text(code: Option<i32>) -> String {
-    match code {
-        Some(c) => format!("exited with {c}"),
-        None => "was killed by a signal".into(),
+/// What can tell the session's [`Watch`] that a robot is gone: the spawned
+/// robots' exits and the transport.
+struct Sources<'a, L> {
+    spawned: Option<&'a mut Supervisor>,
+    link: &'a L,
+}
+
+impl<L: CoordinatorLink> Probe for Sources<'_, L> {
+    fn exited(&mut self, id: usize) -> Option<Option<i32>> {
+        self.spawned.as_mut()?.exited(id as u32)
+    }
+    fn process_gone(&self, id: usize, pid: u32) -> bool {
+        self.link.process_gone(id, pid)
+    }
+    fn dead_robots(&self) -> Vec<u32> {
+        self.link.dead_robots()
+    }
+    fn gone_cause(&self) -> &'static str {
+        self.link.gone_cause()
     }
 }
