@@ -55,6 +55,42 @@ struct Joiner {
     since: Instant,
 }
 
+/// The members as the coordinator holds them: the roster (by the rules
+/// the reference simulator keeps too) and each member's process, with what
+/// stamps every snapshot of the run.
+#[derive(Debug)]
+struct Members {
+    roster: Roster,
+    /// The incarnation each member said hello with.
+    incarnation: Vec<u64>,
+    /// The process each member said hello from.
+    pids: Vec<u32>,
+    /// The announced scenario's hash.
+    hash: [u8; 32],
+    /// The tick deadline robots are held to.
+    deadline_ms: u64,
+}
+
+impl Members {
+    /// Snapshot `tick` of the current members, without a neighbour order,
+    /// trail or guidance (a tick's snapshot adds them).
+    fn snapshot(&self, tick: u64, kind: SnapshotKind, va: AgentState) -> SnapshotOut<'_> {
+        SnapshotOut {
+            tick,
+            kind,
+            generation: self.roster.generation(),
+            hash: &self.hash,
+            va,
+            robots: self.roster.states(),
+            incarnation: &self.incarnation,
+            order: &[],
+            trail: &[],
+            follow: &[],
+            deadline_ms: self.deadline_ms,
+        }
+    }
+}
+
 /// What a session measured, for `metrics.json`.
 #[derive(Debug, Default)]
 pub struct SessionFigures {
@@ -81,12 +117,7 @@ pub struct Session<'c, L: CoordinatorLink> {
     spawned: Option<Supervisor>,
     stop: Stop,
     admission: Admission,
-    hash: [u8; 32],
-    /// Who is in the run, by the rules the reference simulator keeps too.
-    roster: Roster,
-    /// Each member's process: the incarnation it said hello with, its pid.
-    incarnation: Vec<u64>,
-    pids: Vec<u32>,
+    members: Members,
     joiners: Vec<Joiner>,
     joined: bool,
     order: GridOrder,
@@ -123,10 +154,13 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
                 .map(|bin| Supervisor::new(bin, &cfg.run, cfg.transport.robot_args())),
             stop,
             admission: Admission::new(hash, model, capacity),
-            hash,
-            roster: Roster::new(start.to_vec()),
-            incarnation: vec![0; capacity],
-            pids: vec![0; capacity],
+            members: Members {
+                roster: Roster::new(start.to_vec()),
+                incarnation: vec![0; capacity],
+                pids: vec![0; capacity],
+                hash,
+                deadline_ms: cfg.deadline.as_millis() as u64,
+            },
             joiners: Vec::new(),
             joined: false,
             order: GridOrder::default(),
@@ -149,7 +183,7 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
 
     /// The snapshot of the current tick, with the virtual agent `va`.
     pub fn snapshot(&self, va: AgentState) -> SliceSnapshot<'_> {
-        self.roster.snapshot(va)
+        self.members.roster.snapshot(va)
     }
 
     /// The run's configuration.
@@ -177,8 +211,8 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
             for &id in &ids {
                 while let Some(r) = self.link().take_report(id) {
                     if self.admission.is_hello(&r, id) {
-                        self.incarnation[id] = r.incarnation;
-                        self.pids[id] = r.pid;
+                        self.members.incarnation[id] = r.incarnation;
+                        self.members.pids[id] = r.pid;
                         if joined.insert(id) {
                             tracing::debug!(robot = id, pid = r.pid, "joined");
                         }
@@ -256,12 +290,12 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         }
         let mut waiting = Vec::new();
         for j in std::mem::take(&mut self.joiners) {
-            match self.roster.rejoin(j.id) {
+            match self.members.roster.rejoin(j.id) {
                 Ok(_) => self.rejoined(j, tick),
                 // The hello of a new process whose predecessor is still a
                 // member: it waits until the predecessor is removed.
                 Err(RejoinError::Member(_)) => {
-                    if j.incarnation != self.incarnation[j.id] {
+                    if j.incarnation != self.members.incarnation[j.id] {
                         waiting.push(j);
                     }
                 }
@@ -297,8 +331,8 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
 
     /// `j`'s robot rejoined (at rest where it was last seen): its process.
     fn rejoined(&mut self, j: Joiner, tick: u64) {
-        self.incarnation[j.id] = j.incarnation;
-        self.pids[j.id] = j.pid;
+        self.members.incarnation[j.id] = j.incarnation;
+        self.members.pids[j.id] = j.pid;
         tracing::info!(robot = j.id, tick, "robot rejoined");
         self.figures.rejoins.push(Rejoin {
             robot: j.id as u32,
@@ -345,24 +379,19 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         model: &Model,
     ) -> Result<Instant, Failure> {
         self.kill_scheduled(tick);
-        let members = self.roster.members();
+        let members = self.members.roster.members();
         let t0 = Instant::now();
         self.figures.tick_starts.push(t0);
         self.link().begin_tick(members as u32);
-        self.order
-            .rebuild(&self.roster.snapshot(va), model.robot_repulsion.cutoff);
+        self.order.rebuild(
+            &self.members.roster.snapshot(va),
+            model.robot_repulsion.cutoff,
+        );
         let out = SnapshotOut {
-            tick,
-            kind: SnapshotKind::Tick,
-            generation: self.roster.generation(),
-            hash: &self.hash,
-            va,
-            robots: self.roster.states(),
-            incarnation: &self.incarnation,
             order: self.order.as_slice(),
             trail: planner.trail(),
             follow: planner.following(),
-            deadline_ms: self.cfg.deadline.as_millis() as u64,
+            ..self.members.snapshot(tick, SnapshotKind::Tick, va)
         };
         let link = self
             .link
@@ -407,11 +436,11 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         rec: &mut Recorder,
     ) -> Result<(), Interrupted> {
         let mut n_pending = 0;
-        for (p, r) in self.pending.iter_mut().zip(self.roster.states()) {
+        for (p, r) in self.pending.iter_mut().zip(self.members.roster.states()) {
             *p = r.is_some();
             n_pending += usize::from(*p);
         }
-        self.roster.begin_step();
+        self.members.roster.begin_step();
         self.removed.clear();
         // The deadline counts from the notification; reports that arrived
         // are always read once more before anyone is declared failed.
@@ -440,7 +469,13 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
                     .as_ref()
                     .expect("the link lives until the session ends"),
             };
-            let gone = watch.check(pass, &mut self.pending, n_pending, &self.pids, &mut probe);
+            let gone = watch.check(
+                pass,
+                &mut self.pending,
+                n_pending,
+                &self.members.pids,
+                &mut probe,
+            );
             if !gone.is_empty() {
                 n_pending -= gone.len();
                 self.link().lower_expected(gone.len() as u32);
@@ -496,7 +531,8 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         let ids = std::mem::take(&mut self.ids);
         for &id in &ids {
             while let Some(r) = self.link().take_report(id) {
-                if self.admission.is_hello(&r, id) && r.incarnation != self.incarnation[id] {
+                if self.admission.is_hello(&r, id) && r.incarnation != self.members.incarnation[id]
+                {
                     // A new process of this id: of a dead robot, or of a
                     // member whose old process is gone (the new one holds
                     // the id's lock), admitted once the old one is
@@ -510,13 +546,13 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
                 let expect = Expect {
                     id,
                     tick,
-                    incarnation: self.incarnation[id],
-                    old: self.roster.state(id),
+                    incarnation: self.members.incarnation[id],
+                    old: self.members.roster.state(id),
                     va,
                 };
                 match self.admission.check(&r, expect) {
                     Verdict::Accept(st) => {
-                        self.roster.set_next(id, Some(st));
+                        self.members.roster.set_next(id, Some(st));
                         self.figures.report_counts[id] += 1;
                         rec.note_step(tick, id, r.flags);
                     }
@@ -559,7 +595,7 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
     fn remove_failed(&mut self, tick: u64, t0: Instant) {
         let mut removed_any = false;
         for (id, cause) in std::mem::take(&mut self.removed) {
-            self.roster.remove(id);
+            self.members.roster.remove(id);
             let (kill_tick, since) = match self.killed_at.remove(&(id as u32)) {
                 Some((k, at)) => (Some(k), at),
                 None => (None, t0),
@@ -586,25 +622,13 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
 
     /// The collected states become the current ones.
     pub fn advance(&mut self) {
-        self.roster.advance();
+        self.members.roster.advance();
     }
 
     /// Ends the run at `tick`: the stop snapshot, the wake-up, the robots
     /// reaped; their exit codes.
     pub fn finish(mut self, tick: u64, va: AgentState) -> BTreeMap<String, Option<i32>> {
-        let out = SnapshotOut {
-            tick,
-            kind: SnapshotKind::Stop,
-            generation: self.roster.generation(),
-            hash: &self.hash,
-            va,
-            robots: self.roster.states(),
-            incarnation: &self.incarnation,
-            order: &[],
-            trail: &[],
-            follow: &[],
-            deadline_ms: self.cfg.deadline.as_millis() as u64,
-        };
+        let out = self.members.snapshot(tick, SnapshotKind::Stop, va);
         let link = self
             .link
             .as_mut()
@@ -636,9 +660,10 @@ impl<L: CoordinatorLink> Drop for Session<'_, L> {
         if !self.joined {
             // Robots that joined so far are told to stop (a stop snapshot
             // with no members) when the run ends before its first tick.
-            let capacity = self.roster.slots();
+            let capacity = self.members.roster.slots();
             let (none, zeros) = (vec![None; capacity], vec![0; capacity]);
-            let _ = link.publish(&SnapshotOut::stop_unjoined(&self.hash, &none, &zeros));
+            let hash = &self.members.hash;
+            let _ = link.publish(&SnapshotOut::stop_unjoined(hash, &none, &zeros));
             let _ = link.wake();
         }
         self.close();
