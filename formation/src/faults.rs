@@ -109,6 +109,74 @@ fn at(faults: &[Kill], tick: u64) -> impl Iterator<Item = usize> + '_ {
         .map(|f| f.robot as usize)
 }
 
+/// Why a fault schedule does not fit its scenario: each names the bad entry.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FaultPlanError {
+    /// A kill's robot is not in the scenario.
+    #[error("--kill {kill}: robot {} is outside the scenario (robots 0..={})", .kill.robot, .robots.saturating_sub(1))]
+    KillOutside {
+        /// The kill.
+        kill: Kill,
+        /// The scenario's robots.
+        robots: usize,
+    },
+    /// A kill's tick is past the run.
+    #[error("--kill {kill}: tick {} is not below the scenario's max_ticks {max_ticks}", .kill.tick)]
+    KillTooLate {
+        /// The kill.
+        kill: Kill,
+        /// The scenario's tick budget.
+        max_ticks: u64,
+    },
+    /// The same kill twice.
+    #[error("--kill {0}: given twice")]
+    KillGivenTwice(Kill),
+    /// A restart's robot is not in the scenario.
+    #[error("--restart {restart}: robot {} is outside the scenario (robots 0..={})", .restart.robot, .robots.saturating_sub(1))]
+    RestartOutside {
+        /// The restart.
+        restart: Kill,
+        /// The scenario's robots.
+        robots: usize,
+    },
+    /// A restart's tick is past the run.
+    #[error("--restart {restart}: tick {} is not below max_ticks {max_ticks}", .restart.tick)]
+    RestartTooLate {
+        /// The restart.
+        restart: Kill,
+        /// The scenario's tick budget.
+        max_ticks: u64,
+    },
+    /// More restarts of one robot than a run can hold.
+    #[error("--restart {0}: robot {robot} is restarted more than {MAX_RESTARTS_PER_ROBOT} times (the most one robot id can rejoin in a run)", robot = .0.robot)]
+    TooManyRestarts(Kill),
+    /// A restart of a robot not killed before it.
+    #[error("--restart {0}: robot {robot} is not killed before tick {tick} (add --kill {robot}@TICK before it)", robot = .0.robot, tick = .0.tick)]
+    NotKilled(Kill),
+    /// Two restarts without a kill between them.
+    #[error("--restart {0}: robot {robot} is restarted twice without a --kill {robot}@TICK in between", robot = .0.robot)]
+    RestartedTwice(Kill),
+    /// A restart before its robot has left the membership.
+    #[error("--restart {restart}: must be at tick {} or later (the robot is killed at tick {killed} and leaves the membership at tick {})", .killed + 2, .killed + 1)]
+    RestartTooSoon {
+        /// The restart.
+        restart: Kill,
+        /// The tick its robot is killed at.
+        killed: u64,
+    },
+    /// Two kills without a restart between them.
+    #[error("--kill {0}: robot {robot} is killed twice without a --restart {robot}@TICK in between", robot = .0.robot)]
+    KilledTwice(Kill),
+    /// A kill before its robot is back.
+    #[error("--kill {kill}: must be at tick {} or later (the robot is restarted at tick {restarted})", .restarted + 1)]
+    KillTooSoon {
+        /// The kill.
+        kill: Kill,
+        /// The tick its robot is restarted at.
+        restarted: u64,
+    },
+}
+
 /// How many times one robot can be restarted in a run. The multi-process
 /// runtime's limit (a robot's report blackboard has one entry per process
 /// of that id, and a crashed process's entry stays taken:
@@ -122,24 +190,23 @@ impl FaultPlan {
     /// order, starting with a kill: a robot is killed only while it runs, a
     /// restart comes at least two ticks after its kill (the robot is gone
     /// for at least one tick), and a robot can be killed and restarted any
-    /// number of times up to [`MAX_RESTARTS_PER_ROBOT`]. Returns a message
-    /// naming the bad entry.
-    pub fn validate(&self, robots: usize, max_ticks: u64) -> Result<(), String> {
+    /// number of times up to [`MAX_RESTARTS_PER_ROBOT`]. The error names
+    /// the bad entry.
+    pub fn validate(&self, robots: usize, max_ticks: u64) -> Result<(), FaultPlanError> {
         validate_kills(&self.kills, robots, max_ticks)?;
         let mut events: Vec<(u32, u64, bool)> = Vec::new();
         for r in &self.restarts {
             if r.robot as usize >= robots {
-                return Err(format!(
-                    "--restart {r}: robot {} is outside the scenario (robots 0..={})",
-                    r.robot,
-                    robots.saturating_sub(1)
-                ));
+                return Err(FaultPlanError::RestartOutside {
+                    restart: *r,
+                    robots,
+                });
             }
             if r.tick >= max_ticks {
-                return Err(format!(
-                    "--restart {r}: tick {} is not below max_ticks {max_ticks}",
-                    r.tick
-                ));
+                return Err(FaultPlanError::RestartTooLate {
+                    restart: *r,
+                    max_ticks,
+                });
             }
             events.push((r.robot, r.tick, true));
         }
@@ -154,42 +221,26 @@ impl FaultPlan {
                 restarts = 0;
             }
             restarts += usize::from(restart);
-            if restarts > MAX_RESTARTS_PER_ROBOT {
-                return Err(format!(
-                    "--restart {}: robot {robot} is restarted more than {MAX_RESTARTS_PER_ROBOT} times (the most one robot id can rejoin in a run)",
-                    Kill { robot, tick }
-                ));
-            }
             let e = Kill { robot, tick };
+            if restarts > MAX_RESTARTS_PER_ROBOT {
+                return Err(FaultPlanError::TooManyRestarts(e));
+            }
             let prev = last.filter(|p| p.0 == robot);
             match (prev, restart) {
-                (None, true) => {
-                    return Err(format!(
-                        "--restart {e}: robot {robot} is not killed before tick {tick} (add --kill {robot}@TICK before it)"
-                    ))
-                }
-                (Some((_, _, true)), true) => {
-                    return Err(format!(
-                        "--restart {e}: robot {robot} is restarted twice without a --kill {robot}@TICK in between"
-                    ))
-                }
+                (None, true) => return Err(FaultPlanError::NotKilled(e)),
+                (Some((_, _, true)), true) => return Err(FaultPlanError::RestartedTwice(e)),
                 (Some((_, k, false)), true) if tick <= k + 1 => {
-                    return Err(format!(
-                        "--restart {e}: must be at tick {} or later (the robot is killed at tick {k} and leaves the membership at tick {})",
-                        k + 2,
-                        k + 1
-                    ))
+                    return Err(FaultPlanError::RestartTooSoon {
+                        restart: e,
+                        killed: k,
+                    })
                 }
-                (Some((_, _, false)), false) => {
-                    return Err(format!(
-                        "--kill {e}: robot {robot} is killed twice without a --restart {robot}@TICK in between"
-                    ))
-                }
+                (Some((_, _, false)), false) => return Err(FaultPlanError::KilledTwice(e)),
                 (Some((_, r, true)), false) if tick <= r => {
-                    return Err(format!(
-                        "--kill {e}: must be at tick {} or later (the robot is restarted at tick {r})",
-                        r + 1
-                    ))
+                    return Err(FaultPlanError::KillTooSoon {
+                        kill: e,
+                        restarted: r,
+                    })
                 }
                 _ => {}
             }
@@ -200,26 +251,19 @@ impl FaultPlan {
 }
 
 /// Checks a kill schedule against a scenario: ids in range, ticks within the
-/// budget, no robot killed twice at one tick. Returns a message naming the
-/// bad entry. [`FaultPlan::validate`] checks kills against restarts.
-pub fn validate_kills(kills: &[Kill], robots: usize, max_ticks: u64) -> Result<(), String> {
+/// budget, no robot killed twice at one tick. The error names the bad
+/// entry. [`FaultPlan::validate`] checks kills against restarts.
+pub fn validate_kills(kills: &[Kill], robots: usize, max_ticks: u64) -> Result<(), FaultPlanError> {
     let mut seen = std::collections::BTreeSet::new();
-    for k in kills {
-        if k.robot as usize >= robots {
-            return Err(format!(
-                "--kill {k}: robot {} is outside the scenario (robots 0..={})",
-                k.robot,
-                robots.saturating_sub(1)
-            ));
+    for &kill in kills {
+        if kill.robot as usize >= robots {
+            return Err(FaultPlanError::KillOutside { kill, robots });
         }
-        if k.tick >= max_ticks {
-            return Err(format!(
-                "--kill {k}: tick {} is not below the scenario's max_ticks {max_ticks}",
-                k.tick
-            ));
+        if kill.tick >= max_ticks {
+            return Err(FaultPlanError::KillTooLate { kill, max_ticks });
         }
-        if !seen.insert((k.robot, k.tick)) {
-            return Err(format!("--kill {k}: given twice"));
+        if !seen.insert((kill.robot, kill.tick)) {
+            return Err(FaultPlanError::KillGivenTwice(kill));
         }
     }
     Ok(())
@@ -249,6 +293,7 @@ mod tests {
         ));
         assert!(validate_kills(&[Kill { robot: 5, tick: 1 }], 5, 10)
             .unwrap_err()
+            .to_string()
             .contains("outside"));
         assert!(validate_kills(
             &[Kill { robot: 1, tick: 1 }, Kill { robot: 1, tick: 1 }],
@@ -263,6 +308,7 @@ mod tests {
         assert!(two_kills
             .validate(5, 10)
             .unwrap_err()
+            .to_string()
             .contains("killed twice without a --restart"));
         assert!(validate_kills(&[Kill { robot: 1, tick: 10 }], 5, 10).is_err());
         let k = Kill { robot: 1, tick: 3 };
@@ -305,7 +351,7 @@ mod tests {
         ]);
         assert_eq!(ok.validate(5, 100), Ok(()));
         let refused = |spec: &[(&str, u32, u64)], what: &str| {
-            let e = events(spec).validate(5, 100).unwrap_err();
+            let e = events(spec).validate(5, 100).unwrap_err().to_string();
             assert!(e.contains(what), "{e}");
         };
         refused(
@@ -340,7 +386,59 @@ mod tests {
         );
         let e = events(&cycles(MAX_RESTARTS_PER_ROBOT as u64 + 1))
             .validate(5, 1000)
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("restarted more than 15 times"), "{e}");
+    }
+
+    #[test]
+    fn every_refusal_reads_as_one_line_naming_its_entry() {
+        let k = |robot, tick| Kill { robot, tick };
+        let cases = [
+            (
+                FaultPlanError::KillOutside { kill: k(5, 1), robots: 5 },
+                "--kill 5@1: robot 5 is outside the scenario (robots 0..=4)",
+            ),
+            (
+                FaultPlanError::KillTooLate { kill: k(1, 10), max_ticks: 10 },
+                "--kill 1@10: tick 10 is not below the scenario's max_ticks 10",
+            ),
+            (FaultPlanError::KillGivenTwice(k(1, 1)), "--kill 1@1: given twice"),
+            (
+                FaultPlanError::RestartOutside { restart: k(7, 20), robots: 5 },
+                "--restart 7@20: robot 7 is outside the scenario (robots 0..=4)",
+            ),
+            (
+                FaultPlanError::RestartTooLate { restart: k(1, 100), max_ticks: 100 },
+                "--restart 1@100: tick 100 is not below max_ticks 100",
+            ),
+            (
+                FaultPlanError::TooManyRestarts(k(1, 155)),
+                "--restart 1@155: robot 1 is restarted more than 15 times (the most one robot id can rejoin in a run)",
+            ),
+            (
+                FaultPlanError::NotKilled(k(1, 5)),
+                "--restart 1@5: robot 1 is not killed before tick 5 (add --kill 1@TICK before it)",
+            ),
+            (
+                FaultPlanError::RestartedTwice(k(1, 20)),
+                "--restart 1@20: robot 1 is restarted twice without a --kill 1@TICK in between",
+            ),
+            (
+                FaultPlanError::RestartTooSoon { restart: k(1, 801), killed: 800 },
+                "--restart 1@801: must be at tick 802 or later (the robot is killed at tick 800 and leaves the membership at tick 801)",
+            ),
+            (
+                FaultPlanError::KilledTwice(k(1, 2)),
+                "--kill 1@2: robot 1 is killed twice without a --restart 1@TICK in between",
+            ),
+            (
+                FaultPlanError::KillTooSoon { kill: k(1, 12), restarted: 12 },
+                "--kill 1@12: must be at tick 13 or later (the robot is restarted at tick 12)",
+            ),
+        ];
+        for (e, text) in cases {
+            assert_eq!(e.to_string(), text);
+        }
     }
 }

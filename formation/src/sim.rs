@@ -237,7 +237,10 @@ pub fn simulate_with_faults(
     let mut sim = Simulation::new(scenario).map_err(SimulateError::Invalid)?;
     plan.validate(scenario.robots.count, scenario.max_ticks)
         .map_err(|e| {
-            SimulateError::Invalid(Issues(vec![crate::scenario::Issue::new("--kill", e)]))
+            SimulateError::Invalid(Issues(vec![crate::scenario::Issue::new(
+                "--kill",
+                e.to_string(),
+            )]))
         })?;
     let mut dir = OutputDir::create(out, scenario, opts)?;
     let mut rec = dir.recorder(scenario, &sim.model);
