@@ -27,6 +27,7 @@ pub mod dynamics;
 pub mod faults;
 pub mod feasibility;
 pub mod field;
+pub mod grid;
 pub mod issue;
 pub mod metrics;
 pub mod obstacle;
