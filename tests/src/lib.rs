@@ -39,6 +39,18 @@ pub fn bin(name: &str) -> PathBuf {
     bin_dir().join(name)
 }
 
+/// `coordinator run SCENARIO --out OUT --run-id RUN`: the command every
+/// multi-process test starts from (it adds `--spawn`, faults, a transport).
+pub fn coordinator_run(scenario: &Path, out: &Path, run: &str) -> Command {
+    let mut c = Command::new(bin("coordinator"));
+    c.arg("run")
+        .arg(scenario)
+        .arg("--out")
+        .arg(out)
+        .args(["--run-id", run]);
+    c
+}
+
 /// A scenario shipped in `scenarios/`.
 pub fn scenario(name: &str) -> PathBuf {
     root().join("scenarios").join(name)

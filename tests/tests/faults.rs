@@ -16,16 +16,8 @@ fn reference(scenario: &Path, faults: &[&str]) -> serde_json::Value {
 fn spawn_run(scenario: &Path, faults: &[&str], tag: &str) -> (serde_json::Value, ipc_types::RunId) {
     let out = temp_dir(tag);
     let rid = run_id(tag);
-    let mut c = Command::new(bin("coordinator"));
-    c.arg("run")
-        .arg(scenario)
-        .arg("--out")
-        .arg(&out)
-        .arg("--run-id")
-        .arg(rid.as_str())
-        .arg("--spawn")
-        .arg("--no-trace")
-        .args(faults);
+    let mut c = coordinator_run(scenario, &out, rid.as_str());
+    c.arg("--spawn").arg("--no-trace").args(faults);
     run(&mut c, T).expect_code(0);
     (metrics(&out), rid)
 }
@@ -218,13 +210,7 @@ fn waiting_coordinator(
 ) -> Child {
     let ready = out.join(".ready");
     let child = start(
-        Command::new(bin("coordinator"))
-            .arg("run")
-            .arg(scenario)
-            .arg("--out")
-            .arg(out)
-            .arg("--run-id")
-            .arg(rid.as_str())
+        coordinator_run(scenario, out, rid.as_str())
             .arg("--ready-file")
             .arg(&ready)
             .args(extra),
@@ -350,14 +336,7 @@ fn robots_stop_when_the_coordinator_dies_and_the_id_can_be_reused() {
     // The same id runs again.
     let out2 = temp_dir("cdeath2");
     run(
-        Command::new(bin("coordinator"))
-            .arg("run")
-            .arg(scenario("self_organize_5.toml"))
-            .arg("--out")
-            .arg(&out2)
-            .arg("--run-id")
-            .arg(rid.as_str())
-            .arg("--spawn"),
+        coordinator_run(&scenario("self_organize_5.toml"), &out2, rid.as_str()).arg("--spawn"),
         T,
     )
     .expect_code(0);

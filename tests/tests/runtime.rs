@@ -6,21 +6,6 @@ use std::time::Duration;
 
 const T: Duration = Duration::from_secs(180);
 
-fn coordinator_run(
-    scenario: &std::path::Path,
-    out: &std::path::Path,
-    run: &ipc_types::RunId,
-) -> Command {
-    let mut c = Command::new(bin("coordinator"));
-    c.arg("run")
-        .arg(scenario)
-        .arg("--out")
-        .arg(out)
-        .arg("--run-id")
-        .arg(run.as_str());
-    c
-}
-
 fn assert_run_ok(out: &std::path::Path, reference: &str, robots: usize) -> serde_json::Value {
     let m = metrics(out);
     assert_eq!(
@@ -48,7 +33,7 @@ fn narrow_passage_spawned_matches_simulate_bit_for_bit() {
     let reference = reference_digest(&sc);
     let out = temp_dir("np");
     let rid = run_id("np");
-    let r = run(coordinator_run(&sc, &out, &rid).arg("--spawn"), T);
+    let r = run(coordinator_run(&sc, &out, rid.as_str()).arg("--spawn"), T);
     r.expect_code(0);
     let m = assert_run_ok(&out, &reference, 5);
     assert_eq!(m["reached_goal"], true);
@@ -98,8 +83,8 @@ fn two_runs_at_once_do_not_interfere() {
     let (ra, rb) = (reference_digest(&a_sc), reference_digest(&b_sc));
     let (oa, ob) = (temp_dir("a"), temp_dir("b"));
     let (ia, ib) = (run_id("a"), run_id("b"));
-    let ca = start(coordinator_run(&a_sc, &oa, &ia).arg("--spawn"));
-    let cb = start(coordinator_run(&b_sc, &ob, &ib).arg("--spawn"));
+    let ca = start(coordinator_run(&a_sc, &oa, ia.as_str()).arg("--spawn"));
+    let cb = start(coordinator_run(&b_sc, &ob, ib.as_str()).arg("--spawn"));
     finish(ca, "run a".into(), T).expect_code(0);
     finish(cb, "run b".into(), T).expect_code(0);
     assert_run_ok(&oa, &ra, 5);
@@ -115,7 +100,7 @@ fn sixty_four_robot_processes_match_simulate() {
     let out = temp_dir("swarm");
     let rid = run_id("sw");
     run(
-        coordinator_run(&sc, &out, &rid)
+        coordinator_run(&sc, &out, rid.as_str())
             .arg("--spawn")
             .arg("--no-trace"),
         T,
@@ -138,7 +123,7 @@ fn both_wake_paths_match_the_grid_reference_with_a_cut_off() {
         let out = temp_dir(&format!("wake_{wake}"));
         let rid = run_id(&format!("wk{}", &wake[..2]));
         run(
-            coordinator_run(&sc, &out, &rid).args([
+            coordinator_run(&sc, &out, rid.as_str()).args([
                 "--spawn",
                 "--no-trace",
                 "--no-plots",
@@ -160,7 +145,7 @@ fn robot_with_a_different_scenario_is_refused() {
     let out = temp_dir("mismatch");
     let rid = run_id("mm");
     let coord = start(
-        coordinator_run(&scenario("narrow_passage.toml"), &out, &rid)
+        coordinator_run(&scenario("narrow_passage.toml"), &out, rid.as_str())
             .args(["--join-timeout-s", "20"]),
     );
     let r = e2e_tests::run(
@@ -190,7 +175,7 @@ fn sigint_ends_a_run_cleanly_and_keeps_its_outputs() {
     let out = temp_dir("sigint");
     let rid = run_id("si");
     let sc = long_scenario("narrow_passage.toml", 10_000_000);
-    let coord = start(coordinator_run(&sc, &out, &rid).arg("--spawn"));
+    let coord = start(coordinator_run(&sc, &out, rid.as_str()).arg("--spawn"));
     let pid = coord.id();
     // Let it tick for a while (it would run for minutes), then interrupt.
     std::thread::sleep(Duration::from_millis(1500));
@@ -222,7 +207,7 @@ fn sigkill_a_waiting_coordinator(sc: &std::path::Path, rid: &ipc_types::RunId, t
     let out = temp_dir(tag);
     let ready = out.join("ready");
     let coord = start(
-        coordinator_run(sc, &out, rid)
+        coordinator_run(sc, &out, rid.as_str())
             .arg("--ready-file")
             .arg(&ready),
     );
@@ -253,7 +238,7 @@ fn leftovers_of_a_killed_run_do_not_break_the_next_run_with_the_same_id() {
     );
     // The next run with the same id cleans them up and runs normally.
     let out2 = temp_dir("rerun");
-    run(coordinator_run(&sc, &out2, &rid).arg("--spawn"), T).expect_code(0);
+    run(coordinator_run(&sc, &out2, rid.as_str()).arg("--spawn"), T).expect_code(0);
     assert_run_ok(&out2, &reference, 5);
     assert_clean(&rid);
 }
@@ -278,7 +263,7 @@ fn robots_started_before_the_coordinator_after_a_sigkilled_one_still_run() {
         .collect();
     std::thread::sleep(Duration::from_millis(300));
     let out2 = temp_dir("rerun_rf");
-    let r = run(&mut coordinator_run(&sc, &out2, &rid), T);
+    let r = run(&mut coordinator_run(&sc, &out2, rid.as_str()), T);
     let codes: Vec<_> = robots
         .into_iter()
         .enumerate()
@@ -301,7 +286,7 @@ fn a_routed_map_with_trail_guidance_matches_simulate_bit_for_bit() {
     let out = temp_dir("og");
     let rid = run_id("og");
     let r = run(
-        coordinator_run(&sc, &out, &rid)
+        coordinator_run(&sc, &out, rid.as_str())
             .arg("--spawn")
             .arg("--no-plots"),
         T,

@@ -27,13 +27,8 @@ fn zenoh_run_as(
     listen: &str,
     run: &str,
 ) -> Command {
-    let mut c = Command::new(bin("coordinator"));
-    c.arg("run")
-        .arg(scenario)
-        .arg("--out")
-        .arg(out)
-        .args(["--transport", "zenoh", "--listen", listen])
-        .args(["--run-id", run, "--no-plots"]);
+    let mut c = coordinator_run(scenario, out, run);
+    c.args(["--transport", "zenoh", "--listen", listen, "--no-plots"]);
     c
 }
 
