@@ -177,10 +177,8 @@ pub struct RunConfig {
     pub join_timeout: Duration,
     /// How long a member has to report in one tick.
     pub deadline: Duration,
-    /// Write `trace.csv`.
-    pub trace: bool,
-    /// How the output directory is written (`--force`, `--trace-every`,
-    /// `--max-output-gb`; `trace` as above).
+    /// How the output directory is written: `trace.csv` or not
+    /// (`--no-trace`), `--force`, `--trace-every`, `--max-output-gb`.
     pub output: OutputOptions,
     /// Scheduled kills and restarts (with spawned robots only).
     pub plan: FaultPlan,
@@ -223,7 +221,6 @@ impl RunArgs {
             robot_bin,
             join_timeout: Duration::from_secs_f64(self.join_timeout_s),
             deadline: Duration::from_millis(self.deadline_ms),
-            trace: !self.no_trace,
             output: self.output.options(!self.no_trace),
             plan,
             ready_file: self.ready_file.clone(),
