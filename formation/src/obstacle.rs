@@ -57,6 +57,16 @@ pub enum Obstacle {
     },
 }
 
+/// The numbers of an [`Obstacle::Passage`], read once for every use.
+#[derive(Debug, Clone, Copy)]
+struct Passage {
+    from: [f64; 2],
+    to: [f64; 2],
+    thickness: f64,
+    gap: f64,
+    gap_offset: f64,
+}
+
 /// A rectangle's four corners, in order round it.
 pub type Block = [[f64; 2]; 4];
 
@@ -149,26 +159,37 @@ impl Obstacle {
     /// numbers are exact in binary: `from = [0, -3], to = [0, 3]` gives
     /// the corners `[±0.15, -3]`, `[±0.15, -0.5]` of a 0.3 m wall.
     pub fn blocks(&self) -> Option<[Block; 2]> {
-        let Obstacle::Passage {
-            from,
-            to,
-            thickness,
-            gap,
-            gap_offset,
-        } = self
-        else {
-            return None;
-        };
-        let (a, b) = (v(*from), v(*to));
+        let p = self.passage()?;
+        let (a, b) = (v(p.from), v(p.to));
         let len = (b - a).norm();
         let u = (b - a) / len;
-        let n = Vector2::new(-u.y, u.x) * (0.5 * thickness);
-        let mid = 0.5 * len + gap_offset;
+        let n = Vector2::new(-u.y, u.x) * (0.5 * p.thickness);
+        let mid = 0.5 * len + p.gap_offset;
         let block = |s0: f64, s1: f64| -> Block {
             let (p, q) = (a + u * s0, a + u * s1);
             [p - n, q - n, q + n, p + n].map(|c| [c.x, c.y])
         };
-        Some([block(0.0, mid - 0.5 * gap), block(mid + 0.5 * gap, len)])
+        Some([block(0.0, mid - 0.5 * p.gap), block(mid + 0.5 * p.gap, len)])
+    }
+
+    /// A passage's numbers (`None` for other types).
+    fn passage(&self) -> Option<Passage> {
+        match *self {
+            Obstacle::Passage {
+                from,
+                to,
+                thickness,
+                gap,
+                gap_offset,
+            } => Some(Passage {
+                from,
+                to,
+                thickness,
+                gap,
+                gap_offset,
+            }),
+            _ => None,
+        }
     }
 
     /// Whether `q` is strictly inside this obstacle (only polygons have an inside).
@@ -311,21 +332,15 @@ fn nearest_on_polygon(q: Vector2<f64>, vertices: &[[f64; 2]]) -> Nearest {
 /// both blocks a positive length.
 fn passage_issues(o: &Obstacle, path: &str, issues: &mut Vec<crate::issue::Issue>) {
     use crate::issue::{check_point, check_positive, Issue};
-    let Obstacle::Passage {
-        from,
-        to,
-        thickness,
-        gap,
-        gap_offset,
-    } = o
-    else {
+    let Some(p) = o.passage() else {
         return;
     };
+    let (from, to, gap, gap_offset) = (p.from, p.to, p.gap, p.gap_offset);
     let before = issues.len();
-    check_point(&format!("{path}.from"), *from, issues);
-    check_point(&format!("{path}.to"), *to, issues);
-    check_positive(&format!("{path}.thickness"), *thickness, issues);
-    check_positive(&format!("{path}.gap"), *gap, issues);
+    check_point(&format!("{path}.from"), from, issues);
+    check_point(&format!("{path}.to"), to, issues);
+    check_positive(&format!("{path}.thickness"), p.thickness, issues);
+    check_positive(&format!("{path}.gap"), gap, issues);
     if !gap_offset.is_finite() {
         issues.push(Issue::new(
             format!("{path}.gap_offset"),
@@ -335,7 +350,7 @@ fn passage_issues(o: &Obstacle, path: &str, issues: &mut Vec<crate::issue::Issue
     if issues.len() > before {
         return;
     }
-    let len = (v(*to) - v(*from)).norm();
+    let len = (v(to) - v(from)).norm();
     if len == 0.0 {
         issues.push(Issue::new(
             format!("{path}.to"),
