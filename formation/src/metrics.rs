@@ -359,8 +359,51 @@ impl Recorder {
                 self.scratch_pts.push(s.pos);
             }
         }
-        self.hasher.tick(tick, &va, self.scratch_ids.len());
         let written = tick.is_multiple_of(self.trace_every);
+        let min_clear = self.hash_and_trace(model, tick, snap, written);
+        let min_rr = close_pairs(
+            &self.scratch_ids,
+            &self.scratch_pts,
+            2.0 * self.radius,
+            &mut self.rr,
+        );
+        let deviation = model.formation_deviation(snap);
+        let summary = TickSummary {
+            members: self.scratch_ids.len(),
+            min_robot_distance: min_rr,
+            min_obstacle_clearance: min_clear,
+            deviation,
+        };
+        if written && self.ticks_csv.is_some() {
+            let line = format!(
+                "{tick},{},{},{},{},{}",
+                tick as f64 * model.dt,
+                summary.members,
+                min_rr,
+                min_clear,
+                deviation
+            );
+            self.write_line(false, &line);
+        }
+        self.fold_extremes(model, tick, va.pos, &summary);
+        self.note_formation(model, tick, va.pos);
+        self.last_tick = Some(tick);
+        summary
+    }
+
+    /// Tick `tick`'s states into the digests and (when `written`) the
+    /// trace, the virtual agent first, then the members (in
+    /// `scratch_ids`) by id; also counts robots closer to an obstacle
+    /// than their radius. The smallest obstacle clearance of any member.
+    fn hash_and_trace<S: Snapshot + ?Sized>(
+        &mut self,
+        model: &Model,
+        tick: u64,
+        snap: &S,
+        written: bool,
+    ) -> f64 {
+        let va = snap.virtual_agent();
+        self.hasher.tick(tick, &va, self.scratch_ids.len());
         if let (Some(h), true) = (self.file_hasher.as_mut(), written) {
             h.tick(tick, &va, self.scratch_ids.len());
         }
@@ -397,30 +440,14 @@ impl Recorder {
                 self.ro.insert(id);
             }
         }
-        let min_rr = close_pairs(
-            &self.scratch_ids,
-            &self.scratch_pts,
-            2.0 * self.radius,
-            &mut self.rr,
-        );
-        let deviation = model.formation_deviation(snap);
-        let summary = TickSummary {
-            members: self.scratch_ids.len(),
-            min_robot_distance: min_rr,
-            min_obstacle_clearance: min_clear,
-            deviation,
-        };
-        if written && self.ticks_csv.is_some() {
-            let line = format!(
-                "{tick},{},{},{},{},{}",
-                tick as f64 * model.dt,
-                summary.members,
-                min_rr,
-                min_clear,
-                deviation
-            );
-            self.write_line(false, &line);
-        }
+        min_clear
+    }
+
+    /// The run's extremes so far, with this tick's figures; the time the
+    /// virtual agent (at `va`) first reached the goal.
+    fn fold_extremes(&mut self, model: &Model, tick: u64, va: Vector2<f64>, t: &TickSummary) {
+        let (min_rr, min_clear, deviation) =
+            (t.min_robot_distance, t.min_obstacle_clearance, t.deviation);
         let m = &mut self.metrics;
         if min_rr.is_finite() {
             m.min_robot_distance = Some(m.min_robot_distance.map_or(min_rr, |x| x.min(min_rr)));
@@ -432,16 +459,19 @@ impl Recorder {
             );
         }
         m.max_formation_deviation = m.max_formation_deviation.max(deviation);
-        if m.time_to_goal_s.is_none() && (va.pos - model.va.goal).norm() <= self.goal_tolerance {
+        if m.time_to_goal_s.is_none() && (va - model.va.goal).norm() <= self.goal_tolerance {
             m.time_to_goal_s = Some(tick as f64 * model.dt);
         }
-        // Final-formation figures, overwritten every tick so the last one stays.
+    }
+
+    /// The formation at this tick (the members in `scratch_pts`, the
+    /// virtual agent at `va`): the final-formation figures, overwritten
+    /// every tick so the last one stays; a change of membership and the
+    /// re-formation after it; whether the goal is reached.
+    fn note_formation(&mut self, model: &Model, tick: u64, va: Vector2<f64>) {
+        let m = &mut self.metrics;
         let n = self.scratch_pts.len();
-        let dists: Vec<f64> = self
-            .scratch_pts
-            .iter()
-            .map(|p| (p - va.pos).norm())
-            .collect();
+        let dists: Vec<f64> = self.scratch_pts.iter().map(|p| (p - va).norm()).collect();
         let f = &mut m.formation;
         f.final_members = n;
         f.equilibrium_radius = model.equilibrium_radius(n);
@@ -455,7 +485,7 @@ impl Recorder {
         if n == 0 {
             f.final_radius_spread = 0.0;
         }
-        f.final_side_cv = side_cv(va.pos, &self.scratch_pts);
+        f.final_side_cv = side_cv(va, &self.scratch_pts);
         let cv = f.final_side_cv;
         match m.membership.last() {
             Some(last) if last.members == n => {}
@@ -479,9 +509,7 @@ impl Recorder {
             }
             self.awaiting_reformation = false;
         }
-        m.reached_goal = (va.pos - model.va.goal).norm() <= self.goal_tolerance;
-        self.last_tick = Some(tick);
-        summary
+        m.reached_goal = (va - model.va.goal).norm() <= self.goal_tolerance;
     }
 
     /// Counts what robot `robot`'s step from tick `tick` did
