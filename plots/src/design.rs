@@ -189,6 +189,35 @@ impl Figure for DesignMap {
             .axis_desc_style(font(15.0))
             .draw()?;
         let plot: &DrawingArea<DB, Xy> = chart.plotting_area();
+        let any_infeasible = self.draw_cells(plot, hk, hv)?;
+        self.draw_contours(plot)?;
+        if xr.contains(&2.0) && yr.contains(&2.4) {
+            draw_paper_point(plot)?;
+        }
+        let (_, ph) = panel.dim_in_pixel();
+        let (bar, key) = panel.split_vertically(ph.saturating_sub(110));
+        if self.lo <= self.hi {
+            draw::colour_bar(&bar, self.lo, self.hi, "Rs (log)", true)?;
+        }
+        let mut entries = vec![(draw::Mark::Contour, "Rs contour".to_owned())];
+        if any_infeasible {
+            entries.push((draw::Mark::Hatched, "no ring:".to_owned()));
+            entries.push((draw::Mark::None, "infeasible".to_owned()));
+        }
+        let _ = draw::legend(&key, &entries);
+        Ok(())
+    }
+}
+
+impl DesignMap {
+    /// Every cell in its colour (log scale), the infeasible ones grey and
+    /// hatched; whether there was any.
+    fn draw_cells<DB: DrawingBackend>(
+        &self,
+        plot: &DrawingArea<DB, Xy>,
+        hk: f64,
+        hv: f64,
+    ) -> Result<bool, DrawingAreaErrorKind<DB::ErrorType>> {
         // Colours on a log scale: Rs grows without bound as Kv varsigma^2 -> 1.
         let (llo, lhi) = (self.lo.max(1e-9).ln(), self.hi.max(1e-9).ln());
         let lspan = if lhi > llo { lhi - llo } else { 1.0 };
@@ -214,6 +243,11 @@ impl Figure for DesignMap {
                 }
             }
         }
+        Ok(any_infeasible)
+    }
+
+    /// The contour lines, each labelled at its segment nearest the middle.
+    fn draw_contours<DB: DrawingBackend>(&self, plot: &DrawingArea<DB, Xy>) -> DrawResult<DB> {
         for level in self.contour_levels() {
             let segs = self.contour(level);
             for s in &segs {
@@ -243,45 +277,36 @@ impl Figure for DesignMap {
                 )?;
             }
         }
-        // The paper's example point, labelled up and to the left of it on
-        // a light box (an offset in pixels, not trailing spaces: SVG
-        // viewers collapse those, and the dot then covers the text).
-        if xr.contains(&2.0) && yr.contains(&2.4) {
-            plot.draw(&Circle::new((2.0, 2.4), 5, BLACK.filled()))?;
-            let style = font(13.0).pos(plotters::style::text_anchor::Pos::new(
-                plotters::style::text_anchor::HPos::Right,
-                plotters::style::text_anchor::VPos::Center,
-            ));
-            let text = format!(
-                "paper: Kv = 2, ς = 2.4, Rs = {:.3}",
-                formation::design_map::scaled_radius(2.0, 2.4).unwrap_or(f64::NAN)
-            );
-            let (w, h) = plot.estimate_text_size(&text, &style)?;
-            let (w, h) = (w as i32, h as i32);
-            let at = (-10, -(h / 2 + 6));
-            plot.draw(
-                &(EmptyElement::at((2.0, 2.4))
-                    + Rectangle::new(
-                        [
-                            (at.0 - w - 3, at.1 - h / 2 - 2),
-                            (at.0 + 3, at.1 + h / 2 + 2),
-                        ],
-                        WHITE.mix(0.85).filled(),
-                    )
-                    + Text::new(text, at, style)),
-            )?;
-        }
-        let (_, ph) = panel.dim_in_pixel();
-        let (bar, key) = panel.split_vertically(ph.saturating_sub(110));
-        if self.lo <= self.hi {
-            draw::colour_bar(&bar, self.lo, self.hi, "Rs (log)", true)?;
-        }
-        let mut entries = vec![(draw::Mark::Contour, "Rs contour".to_owned())];
-        if any_infeasible {
-            entries.push((draw::Mark::Hatched, "no ring:".to_owned()));
-            entries.push((draw::Mark::None, "infeasible".to_owned()));
-        }
-        let _ = draw::legend(&key, &entries);
         Ok(())
     }
+}
+
+/// The paper's example point, labelled up and to the left of it on a
+/// light box (an offset in pixels, not trailing spaces: SVG viewers
+/// collapse those, and the dot then covers the text).
+fn draw_paper_point<DB: DrawingBackend>(plot: &DrawingArea<DB, Xy>) -> DrawResult<DB> {
+    plot.draw(&Circle::new((2.0, 2.4), 5, BLACK.filled()))?;
+    let style = font(13.0).pos(plotters::style::text_anchor::Pos::new(
+        plotters::style::text_anchor::HPos::Right,
+        plotters::style::text_anchor::VPos::Center,
+    ));
+    let text = format!(
+        "paper: Kv = 2, ς = 2.4, Rs = {:.3}",
+        formation::design_map::scaled_radius(2.0, 2.4).unwrap_or(f64::NAN)
+    );
+    let (w, h) = plot.estimate_text_size(&text, &style)?;
+    let (w, h) = (w as i32, h as i32);
+    let at = (-10, -(h / 2 + 6));
+    plot.draw(
+        &(EmptyElement::at((2.0, 2.4))
+            + Rectangle::new(
+                [
+                    (at.0 - w - 3, at.1 - h / 2 - 2),
+                    (at.0 + 3, at.1 + h / 2 + 2),
+                ],
+                WHITE.mix(0.85).filled(),
+            )
+            + Text::new(text, at, style)),
+    )?;
+    Ok(())
 }

@@ -312,78 +312,238 @@ impl Log {
 pub fn write_mcap(out_dir: &Path) -> Result<PathBuf, PlotError> {
     let run = Run::load(out_dir)?;
     let path = out_dir.join("run.mcap");
-    // A fresh temporary file renamed over run.mcap at the end: a symlink
-    // planted there is replaced, never followed (`formation::output`).
-    let file = AtomicFile::create(&path).map_err(|source| PlotError::Write {
-        path: path.clone(),
-        source,
-    })?;
-    let opts = WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .profile("");
-    let w = opts
-        .create(BufWriter::new(file))
-        .map_err(|source| PlotError::Mcap {
-            path: path.clone(),
+    let mut log = Log::create(&path)?;
+    let ch = Channels::open(&mut log, &run)?;
+    let mut routes = Timed::new(ch.route, route_messages(&mut log, &run, ch.route)?);
+    let mut events = Timed::new(Some(ch.events), event_messages(&run));
+    let dt = run.dt;
+    let first_ns = log_time(run.ticks[0], dt);
+    let obstacles = &run.model.obstacles;
+    log.write(ch.obstacles, first_ns, &obstacles_msg(obstacles, first_ns))?;
+    log.write(
+        ch.obstacle_pts,
+        first_ns,
+        &cloud_msg(first_ns, &outline_points(obstacles)),
+    )?;
+    let mut rows = run.rows.iter().peekable();
+    let mut present: Vec<[f64; 2]> = Vec::with_capacity(run.slots());
+    for (k, &tick) in run.ticks.iter().enumerate() {
+        write_poses(&mut log, &ch, &run, k, &mut present)?;
+        while let Some(row) = rows.next_if(|row| row.tick <= tick) {
+            let rns = log_time(row.tick, dt);
+            log.write(ch.metrics, rns, &metrics_msg(rns, row))?;
+        }
+        events.write_until(&mut log, Some(tick), dt)?;
+        routes.write_until(&mut log, Some(tick), dt)?;
+    }
+    // Rows and events after the last traced tick.
+    for row in rows {
+        let rns = log_time(row.tick, dt);
+        log.write(ch.metrics, rns, &metrics_msg(rns, row))?;
+    }
+    events.write_until(&mut log, None, dt)?;
+    routes.write_until(&mut log, None, dt)?;
+    log.finish(&run)?;
+    tracing::info!(path = %path.display(), "MCAP log written");
+    Ok(path)
+}
+
+impl Log {
+    /// A log writing to a fresh temporary file that [`Log::finish`]
+    /// renames over `path`: a symlink planted there is replaced, never
+    /// followed (`formation::output`).
+    fn create(path: &Path) -> Result<Log, PlotError> {
+        let file = AtomicFile::create(path).map_err(|source| PlotError::Write {
+            path: path.to_owned(),
             source,
         })?;
-    let mut log = Log {
-        w,
-        seq: BTreeMap::new(),
-        path: path.clone(),
-    };
-    let pose_s = log.schema("foxglove.PoseInFrame", proto::POSE_IN_FRAME)?;
-    let cloud_s = log.schema("foxglove.PointCloud", proto::POINT_CLOUD)?;
-    let scene_s = log.schema("foxglove.SceneUpdate", proto::SCENE_UPDATE)?;
-    let log_s = log.schema("foxglove.Log", proto::LOG)?;
-    let metrics_s = log.schema("formation.TickMetrics", proto::TICK_METRICS)?;
-    let va_ch = log.channel(pose_s, "/virtual_agent/pose")?;
-    let robot_ch: Vec<u16> = (0..run.slots())
-        .map(|r| log.channel(pose_s, &format!("/robot/{r}/pose")))
-        .collect::<Result<_, _>>()?;
-    let robots_pts = log.channel(cloud_s, "/points/robots")?;
-    let va_pts = log.channel(cloud_s, "/points/virtual_agent")?;
-    let obstacles_ch = log.channel(scene_s, "/obstacles")?;
-    let obstacle_pts = log.channel(cloud_s, "/points/obstacles")?;
-    let metrics_ch = log.channel(metrics_s, "/metrics")?;
-    let events_ch = log.channel(log_s, "/events")?;
-    let route_ch = match run.route {
-        Some(_) => Some(log.channel(scene_s, "/route")?),
-        None => None,
-    };
-    let dt = run.dt;
+        let opts = WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .profile("");
+        let w = opts
+            .create(BufWriter::new(file))
+            .map_err(|source| PlotError::Mcap {
+                path: path.to_owned(),
+                source,
+            })?;
+        Ok(Log {
+            w,
+            seq: BTreeMap::new(),
+            path: path.to_owned(),
+        })
+    }
 
-    // The route at log time 0, then the route in force after each replan
-    // (a failed replan keeps the old one), each replacing the entity
-    // `route`; interleaved with the ticks like the events.
-    let mut routes: Vec<(u64, Vec<u8>)> = Vec::new();
-    if let Some(route) = &run.route {
-        let xy = |v: &[nalgebra::Vector2<f64>]| -> Vec<[f64; 2]> {
-            v.iter().map(|w| [w.x, w.y]).collect()
+    /// The metadata record `run`, the summary, and the file renamed into
+    /// place.
+    fn finish(mut self, run: &Run) -> Result<(), PlotError> {
+        let mut meta = BTreeMap::new();
+        meta.insert("scenario".to_owned(), run.scenario.name.clone());
+        meta.insert("robots".to_owned(), run.slots().to_string());
+        meta.insert("dt".to_owned(), run.dt.to_string());
+        meta.insert("metrics.json".to_owned(), run.metrics.to_string());
+        let r = self.w.write_metadata(&Metadata {
+            name: "run".to_owned(),
+            metadata: meta,
+        });
+        r.map_err(self.err())?;
+        let r = self.w.finish();
+        r.map_err(self.err())?;
+        let path = self.path;
+        let write = |source| PlotError::Write {
+            path: path.clone(),
+            source,
         };
-        let gates = xy(&route.gate_points().collect::<Vec<_>>());
-        log.write(
-            route_ch.expect("a route channel"),
-            0,
-            &route_msg(0, &xy(&route.waypoints), &gates),
-        )?;
-        let mut replans: Vec<_> = route.replans.iter().collect();
-        replans.sort_by_key(|r| r.tick);
-        for r in replans {
-            let ns = log_time(r.tick, dt);
-            // Gates belong to the first plan: only with it.
-            let active = route.active_at(r.tick);
-            let g: &[[f64; 2]] = if active == &route.waypoints[..] {
-                &gates
-            } else {
-                &[]
-            };
-            routes.push((r.tick, route_msg(ns, &xy(active), g)));
+        let file = self
+            .w
+            .into_inner()
+            .into_inner()
+            .map_err(|e| write(e.into_error()))?;
+        file.commit().map_err(write)?;
+        Ok(())
+    }
+}
+
+/// The log's channels (their ids follow the order they are opened in).
+struct Channels {
+    va: u16,
+    robots: Vec<u16>,
+    robots_pts: u16,
+    va_pts: u16,
+    obstacles: u16,
+    obstacle_pts: u16,
+    metrics: u16,
+    events: u16,
+    /// Only when the run has a route.
+    route: Option<u16>,
+}
+
+impl Channels {
+    fn open(log: &mut Log, run: &Run) -> Result<Channels, PlotError> {
+        let pose_s = log.schema("foxglove.PoseInFrame", proto::POSE_IN_FRAME)?;
+        let cloud_s = log.schema("foxglove.PointCloud", proto::POINT_CLOUD)?;
+        let scene_s = log.schema("foxglove.SceneUpdate", proto::SCENE_UPDATE)?;
+        let log_s = log.schema("foxglove.Log", proto::LOG)?;
+        let metrics_s = log.schema("formation.TickMetrics", proto::TICK_METRICS)?;
+        let va = log.channel(pose_s, "/virtual_agent/pose")?;
+        let robots = (0..run.slots())
+            .map(|r| log.channel(pose_s, &format!("/robot/{r}/pose")))
+            .collect::<Result<_, _>>()?;
+        Ok(Channels {
+            va,
+            robots,
+            robots_pts: log.channel(cloud_s, "/points/robots")?,
+            va_pts: log.channel(cloud_s, "/points/virtual_agent")?,
+            obstacles: log.channel(scene_s, "/obstacles")?,
+            obstacle_pts: log.channel(cloud_s, "/points/obstacles")?,
+            metrics: log.channel(metrics_s, "/metrics")?,
+            events: log.channel(log_s, "/events")?,
+            route: match run.route {
+                Some(_) => Some(log.channel(scene_s, "/route")?),
+                None => None,
+            },
+        })
+    }
+}
+
+/// Messages by tick, in time order, written as the ticks pass them.
+struct Timed {
+    channel: Option<u16>,
+    msgs: Vec<(u64, Vec<u8>)>,
+    next: usize,
+}
+
+impl Timed {
+    fn new(channel: Option<u16>, msgs: Vec<(u64, Vec<u8>)>) -> Timed {
+        Timed {
+            channel,
+            msgs,
+            next: 0,
         }
     }
-    let mut next_route = 0;
 
-    // Events, in time order, interleaved with the ticks.
+    /// Writes the messages up to `tick` (`None`: all that are left).
+    fn write_until(&mut self, log: &mut Log, tick: Option<u64>, dt: f64) -> Result<(), PlotError> {
+        let Some(ch) = self.channel else {
+            return Ok(());
+        };
+        while let Some((t, msg)) = self.msgs.get(self.next) {
+            if tick.is_some_and(|tick| *t > tick) {
+                break;
+            }
+            log.write(ch, log_time(*t, dt), msg)?;
+            self.next += 1;
+        }
+        Ok(())
+    }
+}
+
+/// Trace row `k`: the virtual agent's and every present robot's pose,
+/// and both point clouds.
+fn write_poses(
+    log: &mut Log,
+    ch: &Channels,
+    run: &Run,
+    k: usize,
+    present: &mut Vec<[f64; 2]>,
+) -> Result<(), PlotError> {
+    let ns = log_time(run.ticks[k], run.dt);
+    let va = run.va[k];
+    log.write(
+        ch.va,
+        ns,
+        &pose_msg(ns, va.pos.x, va.pos.y, va.vel.x, va.vel.y),
+    )?;
+    log.write(ch.va_pts, ns, &cloud_msg(ns, &[[va.pos.x, va.pos.y]]))?;
+    present.clear();
+    for (r, s) in run.robots[k].iter().enumerate() {
+        if let Some(s) = s {
+            log.write(
+                ch.robots[r],
+                ns,
+                &pose_msg(ns, s.pos.x, s.pos.y, s.vel.x, s.vel.y),
+            )?;
+            present.push([s.pos.x, s.pos.y]);
+        }
+    }
+    log.write(ch.robots_pts, ns, &cloud_msg(ns, present))
+}
+
+/// The route at log time 0 (written now), then the routes in force after
+/// each replan (a failed replan keeps the old one), each replacing the
+/// entity `route`: returned by tick, to be interleaved with the ticks.
+fn route_messages(
+    log: &mut Log,
+    run: &Run,
+    channel: Option<u16>,
+) -> Result<Vec<(u64, Vec<u8>)>, PlotError> {
+    let (Some(route), Some(ch)) = (&run.route, channel) else {
+        return Ok(Vec::new());
+    };
+    let xy =
+        |v: &[nalgebra::Vector2<f64>]| -> Vec<[f64; 2]> { v.iter().map(|w| [w.x, w.y]).collect() };
+    let gates = xy(&route.gate_points().collect::<Vec<_>>());
+    log.write(ch, 0, &route_msg(0, &xy(&route.waypoints), &gates))?;
+    let mut replans: Vec<_> = route.replans.iter().collect();
+    replans.sort_by_key(|r| r.tick);
+    let mut routes = Vec::new();
+    for r in replans {
+        let ns = log_time(r.tick, run.dt);
+        // Gates belong to the first plan: only with it.
+        let active = route.active_at(r.tick);
+        let g: &[[f64; 2]] = if active == &route.waypoints[..] {
+            &gates
+        } else {
+            &[]
+        };
+        routes.push((r.tick, route_msg(ns, &xy(active), g)));
+    }
+    Ok(routes)
+}
+
+/// The `/events` messages by tick, in time order: robots that left the
+/// trace, reported failures, replans and a stall.
+fn event_messages(run: &Run) -> Vec<(u64, Vec<u8>)> {
+    let dt = run.dt;
     let mut events: Vec<(u64, Vec<u8>)> = Vec::new();
     for d in &run.deaths {
         let ns = log_time(d.tick, dt);
@@ -410,123 +570,42 @@ pub fn write_mcap(out_dir: &Path) -> Result<PathBuf, PlotError> {
     }
     if let Some(stall) = &run.stall {
         let ns = log_time(stall.tick, dt);
-        let robots: Vec<String> = stall
-            .robots
-            .iter()
-            .map(|r| {
-                let mut s = format!("{} at ({:.3}, {:.3})", r.robot, r.pos.x, r.pos.y);
-                if let Some(lag) = r.lag {
-                    s += &format!(" lagging {lag:.3} m");
-                }
-                if let Some(t) = r.stalled_s {
-                    s += &format!(" for {t:.1} s");
-                }
-                s
-            })
-            .collect();
-        let text = format!(
-            "stalled at tick {}: {}; robots {}",
-            stall.tick,
-            stall.reason,
-            if robots.is_empty() {
-                "none recorded".to_owned()
-            } else {
-                robots.join(", ")
-            }
-        );
+        let text = stall_text(stall);
         events.push((
             stall.tick,
             log_msg(ns, ERROR, &text, "stall", "metrics.json"),
         ));
     }
     events.sort_by_key(|e| e.0);
-    let mut next_event = 0;
+    events
+}
 
-    let first_ns = log_time(run.ticks[0], dt);
-    let obstacles = &run.model.obstacles;
-    log.write(obstacles_ch, first_ns, &obstacles_msg(obstacles, first_ns))?;
-    log.write(
-        obstacle_pts,
-        first_ns,
-        &cloud_msg(first_ns, &outline_points(obstacles)),
-    )?;
-    let mut rows = run.rows.iter().peekable();
-    let mut present: Vec<[f64; 2]> = Vec::with_capacity(run.slots());
-    for (k, &tick) in run.ticks.iter().enumerate() {
-        let ns = log_time(tick, dt);
-        let va = run.va[k];
-        log.write(
-            va_ch,
-            ns,
-            &pose_msg(ns, va.pos.x, va.pos.y, va.vel.x, va.vel.y),
-        )?;
-        log.write(va_pts, ns, &cloud_msg(ns, &[[va.pos.x, va.pos.y]]))?;
-        present.clear();
-        for (r, s) in run.robots[k].iter().enumerate() {
-            if let Some(s) = s {
-                log.write(
-                    robot_ch[r],
-                    ns,
-                    &pose_msg(ns, s.pos.x, s.pos.y, s.vel.x, s.vel.y),
-                )?;
-                present.push([s.pos.x, s.pos.y]);
+/// A stall in words: its tick, its reason and each robot named in it.
+fn stall_text(stall: &crate::run::Stall) -> String {
+    let robots: Vec<String> = stall
+        .robots
+        .iter()
+        .map(|r| {
+            let mut s = format!("{} at ({:.3}, {:.3})", r.robot, r.pos.x, r.pos.y);
+            if let Some(lag) = r.lag {
+                s += &format!(" lagging {lag:.3} m");
             }
-        }
-        log.write(robots_pts, ns, &cloud_msg(ns, &present))?;
-        while let Some(row) = rows.next_if(|row| row.tick <= tick) {
-            let rns = log_time(row.tick, dt);
-            log.write(metrics_ch, rns, &metrics_msg(rns, row))?;
-        }
-        while next_event < events.len() && events[next_event].0 <= tick {
-            let (t, msg) = &events[next_event];
-            log.write(events_ch, log_time(*t, dt), msg)?;
-            next_event += 1;
-        }
-        if let Some(ch) = route_ch {
-            while next_route < routes.len() && routes[next_route].0 <= tick {
-                let (t, msg) = &routes[next_route];
-                log.write(ch, log_time(*t, dt), msg)?;
-                next_route += 1;
+            if let Some(t) = r.stalled_s {
+                s += &format!(" for {t:.1} s");
             }
+            s
+        })
+        .collect();
+    format!(
+        "stalled at tick {}: {}; robots {}",
+        stall.tick,
+        stall.reason,
+        if robots.is_empty() {
+            "none recorded".to_owned()
+        } else {
+            robots.join(", ")
         }
-    }
-    // Rows and events after the last traced tick.
-    for row in rows {
-        let rns = log_time(row.tick, dt);
-        log.write(metrics_ch, rns, &metrics_msg(rns, row))?;
-    }
-    for (t, msg) in &events[next_event..] {
-        log.write(events_ch, log_time(*t, dt), msg)?;
-    }
-    if let Some(ch) = route_ch {
-        for (t, msg) in &routes[next_route..] {
-            log.write(ch, log_time(*t, dt), msg)?;
-        }
-    }
-    let mut meta = BTreeMap::new();
-    meta.insert("scenario".to_owned(), run.scenario.name.clone());
-    meta.insert("robots".to_owned(), run.slots().to_string());
-    meta.insert("dt".to_owned(), dt.to_string());
-    meta.insert("metrics.json".to_owned(), run.metrics.to_string());
-    let r = log.w.write_metadata(&Metadata {
-        name: "run".to_owned(),
-        metadata: meta,
-    });
-    r.map_err(log.err())?;
-    let r = log.w.finish();
-    r.map_err(log.err())?;
-    let write = |source| PlotError::Write {
-        path: path.clone(),
-        source,
-    };
-    let file = log
-        .w
-        .into_inner()
-        .into_inner()
-        .map_err(|e| write(e.into_error()))?;
-    file.commit().map_err(write)?;
-    tracing::info!(path = %path.display(), "MCAP log written");
-    Ok(path)
+    )
 }
 
 #[cfg(test)]

@@ -64,7 +64,57 @@ fn load(path: &Path) -> Result<Data, String> {
     let rows = rows
         .as_array()
         .ok_or_else(|| format!("{}: expected a list of rows", path.display()))?;
-    let mut curves = vec![
+    let mut curves = curves();
+    let mut ns = Vec::new();
+    let mut any_failed = false;
+    let mut ticks = Vec::new();
+    for row in rows {
+        let Some(n) = num(&row["robots"]) else {
+            continue;
+        };
+        ns.push(n);
+        if let Some(t) = row["ticks"].as_u64() {
+            ticks.push(t);
+        }
+        let ok = row["status"] == "ok";
+        let values = [
+            num(&row["ticks_per_second"]),
+            num(&row["events"]["ticks_per_second"]),
+            num(&row["reference_ticks_per_second"]),
+            num(&row["floor_ticks_per_second"]["futex_step"]),
+            num(&row["floor_ticks_per_second"]["futex"]),
+            num(&row["floor_ticks_per_second"]["pipe"]),
+        ];
+        for (i, (c, v)) in curves.iter_mut().zip(values).enumerate() {
+            if let Some(v) = v {
+                // Only the runtime's points carry the row's verdict.
+                let point_ok = ok || i > 1;
+                any_failed |= !point_ok;
+                c.points.push((n, v, point_ok));
+            }
+        }
+    }
+    for c in &mut curves {
+        c.points.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
+    ns.sort_by(f64::total_cmp);
+    ns.dedup();
+    if curves.iter().all(|c| c.points.is_empty()) {
+        return Err(format!("{}: no row has a ticks/s figure", path.display()));
+    }
+    Ok(Data {
+        curves,
+        ns,
+        title: "Stress: ticks per second against the number of robots".to_owned(),
+        subtitle: subtitle(rows, ticks),
+        any_failed,
+    })
+}
+
+/// The curves, one per figure a row may carry (in the order of
+/// [`load`]'s values), with no points yet.
+fn curves() -> Vec<Curve> {
+    vec![
         Curve {
             name: "multi-process runtime (futex wake-up)",
             colour: RGBColor(31, 119, 180),
@@ -107,44 +157,12 @@ fn load(path: &Path) -> Result<Data, String> {
             marker: Marker::Diamond,
             points: vec![],
         },
-    ];
-    let mut ns = Vec::new();
-    let mut any_failed = false;
-    let mut ticks = Vec::new();
-    for row in rows {
-        let Some(n) = num(&row["robots"]) else {
-            continue;
-        };
-        ns.push(n);
-        if let Some(t) = row["ticks"].as_u64() {
-            ticks.push(t);
-        }
-        let ok = row["status"] == "ok";
-        let values = [
-            num(&row["ticks_per_second"]),
-            num(&row["events"]["ticks_per_second"]),
-            num(&row["reference_ticks_per_second"]),
-            num(&row["floor_ticks_per_second"]["futex_step"]),
-            num(&row["floor_ticks_per_second"]["futex"]),
-            num(&row["floor_ticks_per_second"]["pipe"]),
-        ];
-        for (i, (c, v)) in curves.iter_mut().zip(values).enumerate() {
-            if let Some(v) = v {
-                // Only the runtime's points carry the row's verdict.
-                let point_ok = ok || i > 1;
-                any_failed |= !point_ok;
-                c.points.push((n, v, point_ok));
-            }
-        }
-    }
-    for c in &mut curves {
-        c.points.sort_by(|a, b| a.0.total_cmp(&b.0));
-    }
-    ns.sort_by(f64::total_cmp);
-    ns.dedup();
-    if curves.iter().all(|c| c.points.is_empty()) {
-        return Err(format!("{}: no row has a ticks/s figure", path.display()));
-    }
+    ]
+}
+
+/// The machine the rows were measured on (from the first row that names
+/// one) and the ticks per run.
+fn subtitle(rows: &[Value], mut ticks: Vec<u64>) -> String {
     ticks.sort_unstable();
     ticks.dedup();
     let ticks = match ticks.as_slice() {
@@ -174,13 +192,7 @@ fn load(path: &Path) -> Result<Data, String> {
     if !ticks.is_empty() {
         sub.push(ticks);
     }
-    Ok(Data {
-        curves,
-        ns,
-        title: "Stress: ticks per second against the number of robots".to_owned(),
-        subtitle: sub.join(" · "),
-        any_failed,
-    })
+    sub.join(" · ")
 }
 
 fn font(size: f64) -> TextStyle<'static> {
