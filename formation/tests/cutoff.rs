@@ -313,6 +313,10 @@ fn a_cut_off_far_beyond_every_pair_changes_nothing() {
     }
     assert_eq!(
         with.robots().iter().map(|r| bits(*r)).collect::<Vec<_>>(),
-        without.robots().iter().map(|r| bits(*r)).collect::<Vec<_>>()
+        without
+            .robots()
+            .iter()
+            .map(|r| bits(*r))
+            .collect::<Vec<_>>()
     );
 }
