@@ -15,7 +15,7 @@
 //! virtual agent, else the robot's slot id. Numbers are printed in Rust's
 //! shortest round-trip form, so parsing them gives back the exact bits.
 
-use crate::dynamics::{Model, Snapshot};
+use crate::dynamics::{AgentState, Model, Snapshot};
 use nalgebra::Vector2;
 use serde::Serialize;
 use sha2::{Digest, Sha256};
@@ -409,13 +409,7 @@ impl Recorder {
         }
         let to_trace = written && self.trace.is_some();
         if to_trace {
-            self.write_line(
-                true,
-                &format!(
-                    "{tick},-1,{},{},{},{}",
-                    va.pos.x, va.pos.y, va.vel.x, va.vel.y
-                ),
-            );
+            self.trace_state(tick, -1, &va);
         }
         let mut min_clear = f64::INFINITY;
         for k in 0..self.scratch_ids.len() {
@@ -426,13 +420,7 @@ impl Recorder {
                 h.member(id, &s);
             }
             if to_trace {
-                self.write_line(
-                    true,
-                    &format!(
-                        "{tick},{id},{},{},{},{}",
-                        s.pos.x, s.pos.y, s.vel.x, s.vel.y
-                    ),
-                );
+                self.trace_state(tick, id as i64, &s);
             }
             let c = crate::obstacle::min_clearance(&model.obstacles, s.pos);
             min_clear = min_clear.min(c);
@@ -441,6 +429,16 @@ impl Recorder {
             }
         }
         min_clear
+    }
+
+    /// One `trace.csv` line: `tick,id,x,y,vx,vy` (`id = -1`: the virtual
+    /// agent).
+    fn trace_state(&mut self, tick: u64, id: i64, s: &AgentState) {
+        let line = format!(
+            "{tick},{id},{},{},{},{}",
+            s.pos.x, s.pos.y, s.vel.x, s.vel.y
+        );
+        self.write_line(true, &line);
     }
 
     /// The run's extremes so far, with this tick's figures; the time the
