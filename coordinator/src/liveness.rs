@@ -87,11 +87,9 @@ impl Watch {
     ) -> Vec<(usize, String)> {
         let mut gone = Vec::new();
         if self.spawned && (pass.child_exited || pass.empty) {
-            for id in 0..pending.len() {
-                if pending[id] {
-                    if let Some(code) = probe.exited(id) {
-                        gone.push((id, exit_text(code)));
-                    }
+            for (id, _) in pending.iter().enumerate().filter(|p| *p.1) {
+                if let Some(code) = probe.exited(id) {
+                    gone.push((id, exit_text(code)));
                 }
             }
         }
@@ -101,8 +99,8 @@ impl Watch {
             && pass.now.saturating_duration_since(self.t0) >= FOREIGN_CHECK_AFTER
         {
             let cause = probe.gone_cause();
-            for id in 0..pending.len() {
-                if pending[id] && probe.process_gone(id, pids[id]) {
+            for (id, _) in pending.iter().enumerate().filter(|p| *p.1) {
+                if probe.process_gone(id, pids[id]) {
                     gone.push((id, cause.into()));
                 }
             }

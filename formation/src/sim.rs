@@ -160,7 +160,7 @@ impl Simulation {
             self.grid.rebuild(&snap, c);
         }
         let slots = plain.robots.len();
-        for id in 0..slots {
+        for (id, next) in next.iter_mut().enumerate() {
             let step = match (plain.robot(id), cutoff) {
                 (None, _) => None,
                 // With a cut-off: the members near each robot from a grid,
@@ -171,7 +171,7 @@ impl Simulation {
                 }
                 (Some(_), None) => step_robot_detailed(&self.model, &snap, id, 0..slots),
             };
-            next[id] = step.map(|s| s.state);
+            *next = step.map(|s| s.state);
             self.flags[id] = step.map_or(0, |s| s.flags);
         }
         let va = self.planner.step(&self.model, &plain);
