@@ -315,7 +315,7 @@ pub(crate) fn run_step(cfg: &Config, scenario: &Scenario) -> io::Result<Report> 
     let bits = |s: &Option<AgentState>| s.map(|s| words(&s).map(f64::to_bits));
     let same = bits(&Some(sim.va)) == bits(&Some(va))
         && sim
-            .robots
+            .robots()
             .iter()
             .zip(&robots)
             .all(|(a, b)| bits(a) == bits(b));
