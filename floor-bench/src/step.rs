@@ -241,7 +241,7 @@ pub(crate) fn run_step(cfg: &Config, scenario: &Scenario) -> io::Result<Report> 
     }
     let spawn_s = t0.elapsed().as_secs_f64();
     let mut va = sim.va;
-    let mut robots = sim.robots.clone();
+    let mut robots = sim.robots().to_vec();
     let mut planner = sim.planner.clone();
     let mut grid = formation::dynamics::NeighbourGrid::default();
     let cutoff = model.robot_repulsion.cutoff;
@@ -315,7 +315,7 @@ pub(crate) fn run_step(cfg: &Config, scenario: &Scenario) -> io::Result<Report> 
     let bits = |s: &Option<AgentState>| s.map(|s| words(&s).map(f64::to_bits));
     let same = bits(&Some(sim.va)) == bits(&Some(va))
         && sim
-            .robots
+            .robots()
             .iter()
             .zip(&robots)
             .all(|(a, b)| bits(a) == bits(b));

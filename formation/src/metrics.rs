@@ -15,7 +15,7 @@
 //! virtual agent, else the robot's slot id. Numbers are printed in Rust's
 //! shortest round-trip form, so parsing them gives back the exact bits.
 
-use crate::dynamics::{Model, Snapshot};
+use crate::dynamics::{AgentState, Model, Snapshot};
 use nalgebra::Vector2;
 use serde::Serialize;
 use sha2::{Digest, Sha256};
@@ -359,44 +359,8 @@ impl Recorder {
                 self.scratch_pts.push(s.pos);
             }
         }
-        self.hasher.tick(tick, &va, self.scratch_ids.len());
         let written = tick.is_multiple_of(self.trace_every);
-        if let (Some(h), true) = (self.file_hasher.as_mut(), written) {
-            h.tick(tick, &va, self.scratch_ids.len());
-        }
-        let to_trace = written && self.trace.is_some();
-        if to_trace {
-            self.write_line(
-                true,
-                &format!(
-                    "{tick},-1,{},{},{},{}",
-                    va.pos.x, va.pos.y, va.vel.x, va.vel.y
-                ),
-            );
-        }
-        let mut min_clear = f64::INFINITY;
-        for k in 0..self.scratch_ids.len() {
-            let id = self.scratch_ids[k];
-            let Some(s) = snap.robot(id) else { continue };
-            self.hasher.member(id, &s);
-            if let (Some(h), true) = (self.file_hasher.as_mut(), written) {
-                h.member(id, &s);
-            }
-            if to_trace {
-                self.write_line(
-                    true,
-                    &format!(
-                        "{tick},{id},{},{},{},{}",
-                        s.pos.x, s.pos.y, s.vel.x, s.vel.y
-                    ),
-                );
-            }
-            let c = crate::obstacle::min_clearance(&model.obstacles, s.pos);
-            min_clear = min_clear.min(c);
-            if c < self.radius {
-                self.ro.insert(id);
-            }
-        }
+        let min_clear = self.hash_and_trace(model, tick, snap, written);
         let min_rr = close_pairs(
             &self.scratch_ids,
             &self.scratch_pts,
@@ -421,6 +385,67 @@ impl Recorder {
             );
             self.write_line(false, &line);
         }
+        self.fold_extremes(model, tick, va.pos, &summary);
+        self.note_formation(model, tick, va.pos);
+        self.last_tick = Some(tick);
+        summary
+    }
+
+    /// Tick `tick`'s states into the digests and (when `written`) the
+    /// trace, the virtual agent first, then the members (in
+    /// `scratch_ids`) by id; also counts robots closer to an obstacle
+    /// than their radius. The smallest obstacle clearance of any member.
+    fn hash_and_trace<S: Snapshot + ?Sized>(
+        &mut self,
+        model: &Model,
+        tick: u64,
+        snap: &S,
+        written: bool,
+    ) -> f64 {
+        let va = snap.virtual_agent();
+        self.hasher.tick(tick, &va, self.scratch_ids.len());
+        if let (Some(h), true) = (self.file_hasher.as_mut(), written) {
+            h.tick(tick, &va, self.scratch_ids.len());
+        }
+        let to_trace = written && self.trace.is_some();
+        if to_trace {
+            self.trace_state(tick, -1, &va);
+        }
+        let mut min_clear = f64::INFINITY;
+        for k in 0..self.scratch_ids.len() {
+            let id = self.scratch_ids[k];
+            let Some(s) = snap.robot(id) else { continue };
+            self.hasher.member(id, &s);
+            if let (Some(h), true) = (self.file_hasher.as_mut(), written) {
+                h.member(id, &s);
+            }
+            if to_trace {
+                self.trace_state(tick, id as i64, &s);
+            }
+            let c = crate::obstacle::min_clearance(&model.obstacles, s.pos);
+            min_clear = min_clear.min(c);
+            if c < self.radius {
+                self.ro.insert(id);
+            }
+        }
+        min_clear
+    }
+
+    /// One `trace.csv` line: `tick,id,x,y,vx,vy` (`id = -1`: the virtual
+    /// agent).
+    fn trace_state(&mut self, tick: u64, id: i64, s: &AgentState) {
+        let line = format!(
+            "{tick},{id},{},{},{},{}",
+            s.pos.x, s.pos.y, s.vel.x, s.vel.y
+        );
+        self.write_line(true, &line);
+    }
+
+    /// The run's extremes so far, with this tick's figures; the time the
+    /// virtual agent (at `va`) first reached the goal.
+    fn fold_extremes(&mut self, model: &Model, tick: u64, va: Vector2<f64>, t: &TickSummary) {
+        let (min_rr, min_clear, deviation) =
+            (t.min_robot_distance, t.min_obstacle_clearance, t.deviation);
         let m = &mut self.metrics;
         if min_rr.is_finite() {
             m.min_robot_distance = Some(m.min_robot_distance.map_or(min_rr, |x| x.min(min_rr)));
@@ -432,16 +457,19 @@ impl Recorder {
             );
         }
         m.max_formation_deviation = m.max_formation_deviation.max(deviation);
-        if m.time_to_goal_s.is_none() && (va.pos - model.va.goal).norm() <= self.goal_tolerance {
+        if m.time_to_goal_s.is_none() && (va - model.va.goal).norm() <= self.goal_tolerance {
             m.time_to_goal_s = Some(tick as f64 * model.dt);
         }
-        // Final-formation figures, overwritten every tick so the last one stays.
+    }
+
+    /// The formation at this tick (the members in `scratch_pts`, the
+    /// virtual agent at `va`): the final-formation figures, overwritten
+    /// every tick so the last one stays; a change of membership and the
+    /// re-formation after it; whether the goal is reached.
+    fn note_formation(&mut self, model: &Model, tick: u64, va: Vector2<f64>) {
+        let m = &mut self.metrics;
         let n = self.scratch_pts.len();
-        let dists: Vec<f64> = self
-            .scratch_pts
-            .iter()
-            .map(|p| (p - va.pos).norm())
-            .collect();
+        let dists: Vec<f64> = self.scratch_pts.iter().map(|p| (p - va).norm()).collect();
         let f = &mut m.formation;
         f.final_members = n;
         f.equilibrium_radius = model.equilibrium_radius(n);
@@ -455,7 +483,7 @@ impl Recorder {
         if n == 0 {
             f.final_radius_spread = 0.0;
         }
-        f.final_side_cv = side_cv(va.pos, &self.scratch_pts);
+        f.final_side_cv = side_cv(va, &self.scratch_pts);
         let cv = f.final_side_cv;
         match m.membership.last() {
             Some(last) if last.members == n => {}
@@ -479,9 +507,7 @@ impl Recorder {
             }
             self.awaiting_reformation = false;
         }
-        m.reached_goal = (va.pos - model.va.goal).norm() <= self.goal_tolerance;
-        self.last_tick = Some(tick);
-        summary
+        m.reached_goal = (va - model.va.goal).norm() <= self.goal_tolerance;
     }
 
     /// Counts what robot `robot`'s step from tick `tick` did
