@@ -354,7 +354,7 @@ fn check(text: &str) -> Result<Outcome, String> {
                 sim.step();
             }
             let finite = |p: nalgebra::Vector2<f64>| p.x.is_finite() && p.y.is_finite();
-            let states = std::iter::once(sim.va).chain(sim.robots.iter().flatten().copied());
+            let states = std::iter::once(sim.va).chain(sim.robots().iter().flatten().copied());
             for (k, st) in states.enumerate() {
                 if !(finite(st.pos) && finite(st.vel)) {
                     return Err(format!(
