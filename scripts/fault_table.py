@@ -17,6 +17,29 @@ TMP = tempfile.mkdtemp(prefix="fpf-faults-")
 atexit.register(shutil.rmtree, TMP, True)
 for _sig in (signal.SIGTERM, signal.SIGHUP):
     signal.signal(_sig, lambda sig, _frame: sys.exit(128 + sig))
+# Every background process group this script starts (a launch.sh run, a
+# coordinator and its robots), ended on the way out before the outputs go
+# (atexit runs this first), so an interrupted script leaves no run going.
+STARTED = []
+
+
+def background(args, **kw):
+    p = subprocess.Popen(args, start_new_session=True, **kw)
+    STARTED.append(p)
+    return p
+
+
+def end_started():
+    for p in STARTED:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait()
+
+
+atexit.register(end_started)
 n = 0
 
 
@@ -63,12 +86,12 @@ def with_fixture(fixture, extra=()):
     ready = os.path.join(TMP, f"ready{n}")
     rid = f"ft{os.getpid() % 10000}{n}"
     env = dict(os.environ, FAULT_TICK="50", FAULT_HANG_MS="1500")
-    c = subprocess.Popen([os.path.join(B, "coordinator"), "run", os.path.join(SC, "self_organize_5.toml"), "--out", d,
+    c = background([os.path.join(B, "coordinator"), "run", os.path.join(SC, "self_organize_5.toml"), "--out", d,
                           "--run-id", rid, "--ready-file", ready, "--no-trace", *extra],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     while not os.path.exists(ready):
         time.sleep(0.01)
-    procs = [subprocess.Popen([os.path.join(B, fixture if i == 3 else "robot-agent"), "--run-id", rid, "--id", str(i)],
+    procs = [background([os.path.join(B, fixture if i == 3 else "robot-agent"), "--run-id", rid, "--id", str(i)],
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i in range(5)]
     c.wait(timeout=300)
     codes = [p.wait(timeout=60) for p in procs]
@@ -112,7 +135,7 @@ row("killed robot restarted", "`--kill 1@800 --restart 1@3000`", f"rejoin {rj['j
 d = out_dir()
 lp = long_scenario("narrow_passage.toml")
 env = dict(os.environ, RUN_ID=f"fx{os.getpid() % 10000}")
-L = subprocess.Popen([os.path.join(ROOT, "scripts", "launch.sh"), lp, d], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+L = background([os.path.join(ROOT, "scripts", "launch.sh"), lp, d], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 time.sleep(2.0)
 subprocess.run([os.path.join(ROOT, "scripts", "fault.sh"), d, "2"], check=True, stdout=subprocess.DEVNULL)
 time.sleep(1.0)
@@ -138,7 +161,7 @@ row("robot hangs", "fixture `hang_at_tick`, `--deadline-ms 300`", f"{x['detect_m
 # Coordinator SIGKILLed: every robot must stop by itself.
 d = out_dir()
 env = dict(os.environ, RUN_ID=f"fc{os.getpid() % 10000}")
-L = subprocess.Popen([os.path.join(ROOT, "scripts", "launch.sh"), lp, d], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+L = background([os.path.join(ROOT, "scripts", "launch.sh"), lp, d], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 time.sleep(2.0)
 pids = json.load(open(os.path.join(d, "pids.json")))
 t0 = time.time()

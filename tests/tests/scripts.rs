@@ -168,5 +168,21 @@ fn fault_table_removes_its_temporary_files_when_terminated() {
     let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(128 + libc::SIGTERM), "{status:?}");
     assert_eq!(ours(), Vec::<std::path::PathBuf>::new());
+    // Nor any process of its runs going on (robots of a killed coordinator
+    // brake and stop within about a second).
+    let running = || -> Vec<String> {
+        let needle = tmp.to_string_lossy().into_owned();
+        std::fs::read_dir("/proc")
+            .unwrap()
+            .filter_map(|e| std::fs::read(e.ok()?.path().join("cmdline")).ok())
+            .map(|c| String::from_utf8_lossy(&c).replace('\0', " "))
+            .filter(|c| c.contains(&needle))
+            .collect()
+    };
+    let end = Instant::now() + Duration::from_secs(5);
+    while !running().is_empty() && Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(running(), Vec::<String>::new());
     let _ = std::fs::remove_dir_all(&tmp);
 }
