@@ -214,6 +214,9 @@ impl RunArgs {
         };
         plan.validate(scenario.robots.count, scenario.max_ticks)
             .map_err(invalid)?;
+        if self.transport == TransportKind::Zenoh {
+            runtime::zn::check_endpoint("--listen", &self.listen).map_err(invalid)?;
+        }
         Ok(RunConfig {
             scenario,
             out: self.out.clone(),

@@ -229,6 +229,7 @@ fn join_iceoryx2(args: &Args, run: &RunId) -> Result<Robot<Iceoryx2Robot>, Agent
 /// The handshake over Zenoh: the client session, the announcement and
 /// its checks, the declarations, and the hello.
 fn join_zenoh(args: &Args, run: &RunId) -> Result<Robot<ZenohRobot>, AgentError> {
+    runtime::zn::check_endpoint("--connect", &args.connect).map_err(AgentError::InvalidInput)?;
     let expected = expected_hash(args)?;
     let deadline = Instant::now() + Duration::from_secs_f64(args.join_timeout_s);
     let (connect, file) = (&args.connect, args.zenoh_config.as_deref());

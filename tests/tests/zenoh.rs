@@ -389,3 +389,34 @@ fn the_zenoh_config_is_applied_access_control_allows_and_denies() {
     ran.expect_code(4);
     assert!(ran.stderr.contains("did not join"), "{ran}");
 }
+
+/// A TLS endpoint on a build without the `tls` feature (the default) is
+/// refused at once with the flag and the fix named (exit 2), on both ends;
+/// so is an endpoint of no protocol.
+#[test]
+fn an_endpoint_this_build_cannot_use_is_refused_with_the_fix() {
+    let sc = scenario("narrow_passage.toml");
+    let out = temp_dir("zn-tls");
+    let ran = run(zenoh_run(&sc, &out, "tls/127.0.0.1:7999").arg("--spawn"), T);
+    ran.expect_code(2);
+    assert!(
+        ran.stderr
+            .contains("--listen tls/127.0.0.1:7999: this build has no TLS")
+            && ran
+                .stderr
+                .contains("--features coordinator/tls,robot-agent/tls"),
+        "{ran}"
+    );
+    let ran = run(
+        Command::new(bin("robot-agent"))
+            .args(["--run-id", "x", "--id", "0", "--transport", "zenoh"])
+            .args(["--connect", "127.0.0.1:7447"]),
+        T,
+    );
+    ran.expect_code(2);
+    assert!(
+        ran.stderr
+            .contains("--connect 127.0.0.1:7447: give tcp/HOST:PORT"),
+        "{ran}"
+    );
+}

@@ -41,6 +41,23 @@ pub const LEASE_MS: u64 = 1000;
 /// The default endpoint: the coordinator listens here, robots connect here.
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 
+/// Whether this build can use `endpoint` (`--listen`/`--connect`, named
+/// `flag`): TCP always, TLS only when built with the `tls` feature; the
+/// error names the flag and the fix.
+pub fn check_endpoint(flag: &str, endpoint: &str) -> Result<(), String> {
+    match endpoint.split_once('/').map(|(proto, _)| proto) {
+        Some("tcp") => Ok(()),
+        Some("tls") if cfg!(feature = "tls") => Ok(()),
+        Some("tls") => Err(format!(
+            "{flag} {endpoint}: this build has no TLS; build with `cargo build --release --features coordinator/tls,robot-agent/tls` (docs/zenoh.md), or use a tcp/ endpoint"
+        )),
+        _ => Err(format!(
+            "{flag} {endpoint}: give tcp/HOST:PORT{}",
+            if cfg!(feature = "tls") { " or tls/HOST:PORT" } else { "" }
+        )),
+    }
+}
+
 /// Where a run's keys live.
 pub(crate) fn key(run: &ipc_types::RunId, rest: &str) -> String {
     format!("fpf/{run}/{rest}")
