@@ -106,3 +106,18 @@ pub enum TransportKind {
     /// Zenoh over TCP: robots on hosts of their own.
     Zenoh,
 }
+
+/// `text` with every control character but newline and tab escaped
+/// (`\u{1b}`): a file or run name can carry escape sequences, which a
+/// terminal would otherwise act on.
+pub fn escape_controls(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        if c.is_control() && c != '\n' && c != '\t' {
+            out.extend(c.escape_unicode());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}

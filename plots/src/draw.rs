@@ -367,6 +367,14 @@ pub(crate) fn legend<DB: DrawingBackend>(
                 col.stroke_width(w),
             ))?,
             Mark::Dashed(col) => {
+                if col == WHITE {
+                    // A white line is drawn over the colour map: show it on
+                    // the map's dark end, as it appears.
+                    panel.draw(&Rectangle::new(
+                        [(x0 - 3, y - 6), (x0 + 30, y + 6)],
+                        colour_map(0.0).filled(),
+                    ))?;
+                }
                 for k in 0..3 {
                     panel.draw(&PathElement::new(
                         vec![(x0 + 11 * k, y), (x0 + 11 * k + 6, y)],

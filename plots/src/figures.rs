@@ -457,7 +457,7 @@ impl Figure for Fpf<'_> {
             (Mark::Line(draw::FINAL, 2), "final polygon".to_owned()),
             (Mark::Star, "virtual agent".to_owned()),
             (
-                Mark::Dashed(RGBColor(170, 170, 170)),
+                Mark::Dashed(WHITE),
                 format!("ring R = {:.3} m", run.model.design_radius),
             ),
         ];

@@ -173,7 +173,8 @@ pub fn main_with(hook: &mut Hook<'_>) -> i32 {
             exit::OK
         }
         Err(e) => {
-            eprintln!("robot-agent {id}: error: {e}");
+            let text = ipc_types::common::escape_controls(&e.to_string());
+            eprintln!("robot-agent {id}: error: {text}");
             e.code()
         }
     }

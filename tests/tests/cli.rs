@@ -526,7 +526,16 @@ fn control_characters_in_names_are_escaped_in_errors() {
     assert_ne!(r.code(), Some(0), "{r}");
     assert!(!r.stderr.contains('\u{1b}'), "{:?}", r.stderr);
     assert!(r.stderr.contains("bad\\u{1b}[31mred.toml"), "{r}");
-    let _ = std::fs::remove_dir_all(&d);
+    // The robot's errors too (its --scenario file).
+    let r = run(
+        Command::new(bin("robot-agent"))
+            .args(["--run-id", "x", "--id", "0", "--scenario"])
+            .arg(&p),
+        Duration::from_secs(60),
+    );
+    assert_eq!(r.code(), Some(2), "{r}");
+    assert!(!r.stderr.contains('\u{1b}'), "{:?}", r.stderr);
+    assert!(r.stderr.contains("bad\\u{1b}[31mred.toml"), "{r}");
 }
 
 #[test]
