@@ -187,12 +187,17 @@ fn robots_stop_when_the_zenoh_coordinator_dies() {
 /// network namespaces (so separate network stacks, as on separate hosts);
 /// `Ok(None)` where namespaces are not available (not root).
 fn netns(fault: &str) -> Option<serde_json::Value> {
-    let r = run(
-        Command::new(root().join("scripts/zenoh_netns.sh"))
-            .args(["--no-build", "--fault", fault])
-            .env("BIN_DIR", bin_dir()),
-        T,
-    );
+    // A fault needs a run that outlasts it (2 s in, then re-formation), not
+    // the script's 120 000-tick default, which a loaded machine takes
+    // minutes over.
+    let held = long_scenario("self_organize_5.toml", 30_000);
+    let mut cmd = Command::new(root().join("scripts/zenoh_netns.sh"));
+    cmd.args(["--no-build", "--fault", fault])
+        .env("BIN_DIR", bin_dir());
+    if fault != "none" {
+        cmd.arg("--scenario").arg(&*held);
+    }
+    let r = run(&mut cmd, T);
     if r.code() == Some(77) {
         eprintln!(
             "skipped: network namespaces are not available here ({})",
