@@ -4,10 +4,13 @@
 //! published order ([`near_in_order`], a robot process's side), and the
 //! obstacles by grid cell ([`ObstacleGrid`], built at compile time). Each
 //! gives exactly the candidates a full scan would keep, in the scan's
-//! order, so the result of a step does not depend on which is used.
+//! order, so the result of a step does not depend on which is used. The
+//! fourth, [`SpacingGrid`], keeps random start positions apart while they
+//! are drawn.
 
 use crate::dynamics::Snapshot;
 use nalgebra::Vector2;
+use std::collections::HashMap;
 
 /// A uniform grid over the members' positions with cells a little larger
 /// than the robot-robot cut-off, so that every member within the cut-off of
@@ -464,5 +467,54 @@ mod tests {
         // A few obstacles: no grid, every box checked.
         let g = ObstacleGrid::new(&[[0.0, 0.0, 1.0, 1.0], [5.0, 5.0, 6.0, 6.0]], 1.0);
         assert_eq!(g.candidates(Vector2::new(100.0, 100.0)), &[0, 1]);
+    }
+}
+
+/// Points placed one by one, by grid cell (cells a hair wider than the
+/// separation, so every placed point closer than it lies in the 3 x 3 cells
+/// around a candidate): the same test as against every placed point, in
+/// O(1) per candidate instead of O(N), which keeps a robot process's
+/// start-up from being O(N^2).
+#[derive(Debug, Clone)]
+pub struct SpacingGrid {
+    sep: f64,
+    cell: f64,
+    cells: HashMap<(i64, i64), Vec<Vector2<f64>>>,
+}
+
+impl SpacingGrid {
+    /// An empty grid for points at least `sep` apart.
+    pub fn new(sep: f64) -> SpacingGrid {
+        let cell = if sep > 0.0 { sep * (1.0 + 1e-6) } else { 1.0 };
+        SpacingGrid {
+            sep,
+            cell,
+            cells: HashMap::new(),
+        }
+    }
+
+    fn key(&self, q: Vector2<f64>) -> (i64, i64) {
+        (
+            (q.x / self.cell).floor() as i64,
+            (q.y / self.cell).floor() as i64,
+        )
+    }
+
+    /// Whether a placed point is closer than the separation to `q`.
+    pub fn crowded(&self, q: Vector2<f64>) -> bool {
+        let (cx, cy) = self.key(q);
+        (cx - 1..=cx + 1).any(|gx| {
+            (cy - 1..=cy + 1).any(|gy| {
+                self.cells
+                    .get(&(gx, gy))
+                    .is_some_and(|ps| ps.iter().any(|p| (p - q).norm() < self.sep))
+            })
+        })
+    }
+
+    /// Places `q`.
+    pub fn insert(&mut self, q: Vector2<f64>) {
+        let k = self.key(q);
+        self.cells.entry(k).or_default().push(q);
     }
 }

@@ -1,0 +1,141 @@
+//! Scenario files: the TOML schema, its validation, and its compilation into a
+//! [`Model`] and the initial state.
+//!
+//! Every table denies unknown fields, and [`Scenario::validate`] reports
+//! *every* problem with its field path (for example `robots.start[3]`), so a
+//! user fixes a file in one pass.
+
+mod compile;
+mod schema;
+mod start;
+mod validate;
+
+pub use crate::issue::{check_point, Issue, Issues};
+pub use compile::InitialState;
+pub use schema::*;
+pub use start::SplitMix64;
+pub use validate::{FORCE_BOUND, REACH_FRACTION};
+
+use crate::field::FpfParams;
+use crate::obstacle::Obstacle;
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+
+/// Why a scenario could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    #[error("cannot read scenario {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML for the schema (unknown field, wrong type, ...).
+    #[error("scenario {path} is malformed: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message, with line and column.
+        message: String,
+    },
+    /// The file parsed but its values are invalid.
+    #[error("scenario {path} is invalid: {issues}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// Every problem.
+        issues: Issues,
+    },
+}
+
+impl Scenario {
+    /// Parses TOML text (no validation).
+    pub fn from_toml(text: &str) -> Result<Scenario, String> {
+        toml::from_str(text).map_err(|e| {
+            let message = e.to_string();
+            // An obstacle is read whole before its `type` picks the variant,
+            // so toml can only point at its `[[obstacles]]` header: name
+            // which obstacle it is.
+            let Some(span) = e.span() else {
+                return message;
+            };
+            let here = text.get(span.start..).and_then(|t| t.lines().next());
+            if here.is_none_or(|l| l.trim() != "[[obstacles]]") {
+                return message;
+            }
+            // toml points at the list's first header whichever entry is
+            // wrong: read the entries one by one to find it.
+            let bad = text.parse::<toml::Table>().ok().and_then(|t| {
+                let list = t.get("obstacles")?.as_array()?.clone();
+                list.into_iter()
+                    .position(|o| o.try_into::<Obstacle>().is_err())
+            });
+            match bad {
+                Some(k) => format!("obstacles[{k}]: {message}"),
+                None => message,
+            }
+        })
+    }
+
+    /// Reads, parses and validates a scenario file.
+    pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let scenario = Scenario::from_toml(&text).map_err(|message| ScenarioError::Parse {
+            path: path.to_owned(),
+            message,
+        })?;
+        scenario
+            .validate()
+            .map_err(|issues| ScenarioError::Invalid {
+                path: path.to_owned(),
+                issues,
+            })?;
+        Ok(scenario)
+    }
+
+    /// The canonical text of the scenario (JSON, fields in schema order),
+    /// what the coordinator announces to robots and what is hashed.
+    pub fn canonical_json(&self) -> String {
+        serde_json::to_string(self).unwrap_or_default()
+    }
+
+    /// Parses the canonical text.
+    pub fn from_canonical_json(text: &str) -> Result<Scenario, String> {
+        serde_json::from_str(text).map_err(|e| e.to_string())
+    }
+
+    /// SHA-256 of the canonical text: two files that parse to the same
+    /// scenario have the same hash, whatever their layout or comments.
+    pub fn hash(&self) -> [u8; 32] {
+        Sha256::digest(self.canonical_json().as_bytes()).into()
+    }
+
+    /// The FPF parameters, resolving `varsigma` + `radius` through the design map.
+    pub fn fpf_params(&self) -> Result<FpfParams, String> {
+        let f = &self.fpf;
+        match (f.s1, f.s2, f.varsigma, f.radius) {
+            (Some(s1), Some(s2), None, None) => Ok(FpfParams {
+                kv: f.kv,
+                s1,
+                s2,
+                gain: f.gain,
+            }),
+            (None, None, Some(vs), Some(r)) => {
+                let (s1, s2) = crate::design_map::spreads_for_radius(f.kv, vs, r)
+                    .map_err(|e| e.to_string())?;
+                Ok(FpfParams {
+                    kv: f.kv,
+                    s1,
+                    s2,
+                    gain: f.gain,
+                })
+            }
+            _ => Err("give either `s1` and `s2`, or `varsigma` and `radius`".into()),
+        }
+    }
+}
