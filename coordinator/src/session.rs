@@ -344,7 +344,7 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
 
     /// Waits for a hello from robot `id`: its incarnation and pid, or why
     /// none came.
-    fn wait_hello(&mut self, id: usize, until: Instant) -> Result<(u64, u32), String> {
+    fn wait_hello(&mut self, id: usize, until: Instant) -> Result<(u64, u32), NoHello> {
         let mut ids = Vec::new();
         while Instant::now() < until && !self.stop.requested() {
             self.link().refresh();
@@ -358,13 +358,13 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
             }
             // A spawned robot that exited says no hello: stop waiting for it.
             if let Some(code) = self.spawned.as_mut().and_then(|s| s.exited(id as u32)) {
-                return Err(format!("it {} before its hello", exit_text(code)));
+                return Err(NoHello::Exited(code));
             }
         }
         Err(if self.stop.requested() {
-            "the run was interrupted".into()
+            NoHello::Interrupted
         } else {
-            "no hello within the join timeout".into()
+            NoHello::TimedOut
         })
     }
 
@@ -675,6 +675,27 @@ impl<L: CoordinatorLink> Drop for Session<'_, L> {
 struct Sources<'a, L> {
     spawned: Option<&'a mut Supervisor>,
     link: &'a L,
+}
+
+/// Why a restarted robot's hello did not come.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum NoHello {
+    /// Its process ended first, with this exit code (`None`: a signal).
+    Exited(Option<i32>),
+    /// The run was interrupted while waiting.
+    Interrupted,
+    /// The join timeout passed.
+    TimedOut,
+}
+
+impl std::fmt::Display for NoHello {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            NoHello::Exited(code) => write!(f, "it {} before its hello", exit_text(*code)),
+            NoHello::Interrupted => f.write_str("the run was interrupted"),
+            NoHello::TimedOut => f.write_str("no hello within the join timeout"),
+        }
+    }
 }
 
 impl<L: CoordinatorLink> Probe for Sources<'_, L> {
