@@ -179,6 +179,7 @@ impl WireSnapshot<'_> {
     /// Robot `i`'s step from this snapshot: its neighbours by binary search
     /// in the coordinator's grid order when the snapshot carries one for
     /// every member, else by a scan (the same set, so the same bits).
+    #[inline]
     pub fn step(&self, model: &Model, i: usize, scratch: &mut Neighbours) -> Option<Step> {
         let h = self.header;
         let indexed = match (model.robot_repulsion.cutoff, self.slots.get(i)) {
@@ -207,6 +208,7 @@ impl WireSnapshot<'_> {
     }
 
     /// Whether slot `id` holds incarnation `incarnation` as a member.
+    #[inline]
     pub fn is_member(&self, id: u32, incarnation: u64) -> bool {
         self.slots.get(id as usize).is_some_and(|s| {
             s.slot_status() == Some(SlotStatus::Member) && s.incarnation == incarnation
@@ -276,6 +278,7 @@ impl Identity {
     }
 
     /// A report of `kind` for `tick`, carrying `state` (zero for none).
+    #[inline]
     pub fn report(&self, kind: ReportKind, tick: u64, state: Option<AgentState>) -> Report {
         let s = state.unwrap_or_default();
         Report {

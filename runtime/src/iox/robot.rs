@@ -297,6 +297,7 @@ pub struct Iceoryx2Robot {
 }
 
 impl RobotLink for Iceoryx2Robot {
+    #[inline]
     fn send(&mut self, r: &Report) -> Result<(), E> {
         // Counted and notified under this process's own id, whatever the
         // report claims: the coordinator reads this robot's channel.
@@ -315,6 +316,7 @@ impl RobotLink for Iceoryx2Robot {
         Ok(())
     }
 
+    #[inline]
     fn wait_tick(&mut self, timeout: Duration) -> Result<TickWait, E> {
         match &self.ticks {
             TickSource::Futex(w) => Ok(match w.wait_tick(self.seen_seq, timeout) {
