@@ -450,3 +450,22 @@ fn a_malformed_obstacle_is_named_by_its_index() {
     let e = Scenario::from_toml(&text).expect_err("malformed");
     assert!(e.starts_with("obstacles[1]: "), "{e}");
 }
+
+#[test]
+fn a_malformed_obstacle_is_quoted_at_its_own_field() {
+    // The second obstacle misspells `vertices`: the message quotes that
+    // line, not the list's first `[[obstacles]]` header.
+    let text = base().replacen("vertices = [[-0.15, -3.0]", "vertixes = [[-0.15, -3.0]", 1);
+    let line = text
+        .lines()
+        .position(|l| l.starts_with("vertixes"))
+        .expect("the edited line")
+        + 1;
+    let e = Scenario::from_toml(&text).expect_err("malformed");
+    assert!(
+        e.starts_with("obstacles[1]: unknown field `vertixes`"),
+        "{e}"
+    );
+    assert!(e.contains(&format!("(line {line}: `vertixes = ")), "{e}");
+    assert!(!e.contains("[[obstacles]]"), "{e}");
+}

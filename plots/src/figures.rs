@@ -236,6 +236,35 @@ fn first_last(run: &Run, r: usize) -> Option<(Vector2<f64>, Vector2<f64>)> {
 }
 
 /// Pixel radius of a robot body, at least `min`.
+/// Where moment `m`'s label goes for a formation spanning `bottom..top`
+/// in y and centred on `cx`: `(above, x)`. Alternating (I, III, V above)
+/// where that side is clear of the obstacles; otherwise the spot above or
+/// below, centred or shifted sideways, farthest from every obstacle, so a
+/// label does not sit on a wall.
+fn label_spot(run: &Run, view: &View, m: usize, cx: f64, (bottom, top): (f64, f64)) -> (bool, f64) {
+    // The label's middle is about 20 px beyond the formation; shifts are
+    // 60 px, about a label's width.
+    let d = 20.0 / view.scale();
+    let clear = |x: f64, above: bool| {
+        let y = if above { top + d } else { bottom - d };
+        formation::obstacle::min_clearance(&run.model.obstacles, Vector2::new(x, y))
+    };
+    let preferred = m % 2 == 0;
+    if clear(cx, preferred) >= 2.0 * d {
+        return (preferred, cx);
+    }
+    let mut best = (preferred, cx, f64::NEG_INFINITY);
+    for x in [cx, cx - 3.0 * d, cx + 3.0 * d] {
+        for above in [preferred, !preferred] {
+            let c = clear(x, above);
+            if c > best.2 + 1e-9 {
+                best = (above, x, c);
+            }
+        }
+    }
+    (best.0, best.1)
+}
+
 fn body_px(run: &Run, view: &View, min: f64) -> i32 {
     (run.scenario.robots.radius * view.scale()).max(min).round() as i32
 }
@@ -541,16 +570,19 @@ impl Figure for Passage<'_> {
             }
             let va = run.va[k].pos;
             draw::draw_star(plot, p(va), 7.0)?;
-            // Labels above (I, III, V) or below (II, IV) the polygon.
-            let above = m % 2 == 0;
+            let top = poly.iter().map(|v| v.y).fold(va.y, f64::max);
+            let bottom = poly.iter().map(|v| v.y).fold(va.y, f64::min);
+            let cx = if poly.is_empty() {
+                va.x
+            } else {
+                poly.iter().map(|v| v.x).sum::<f64>() / poly.len() as f64
+            };
+            let (above, cx) = label_spot(run, &self.view, m, cx, (bottom, top));
             let (anchor_y, vpos, dy) = if above {
-                let top = poly.iter().map(|v| v.y).fold(va.y, f64::max);
                 (top, plotters::style::text_anchor::VPos::Bottom, -10)
             } else {
-                let bottom = poly.iter().map(|v| v.y).fold(va.y, f64::min);
                 (bottom, plotters::style::text_anchor::VPos::Top, 10)
             };
-            let cx = poly.iter().map(|v| v.x).sum::<f64>() / poly.len().max(1) as f64;
             let label = MOMENT_NAMES[m].to_owned();
             let style = font(18.0)
                 .color(&col)
@@ -566,7 +598,7 @@ impl Figure for Passage<'_> {
                 (dy - 2, dy + h + 2)
             };
             plot.draw(
-                &(EmptyElement::at((if poly.is_empty() { va.x } else { cx }, anchor_y))
+                &(EmptyElement::at((cx, anchor_y))
                     + Rectangle::new(
                         [(-w / 2 - 3, box_y.0), (w / 2 + 3, box_y.1)],
                         WHITE.mix(0.85).filled(),
@@ -657,6 +689,15 @@ fn padded(lo: f64, hi: f64, top_extra: f64) -> std::ops::Range<f64> {
     }
     let span = (hi - lo).max(1e-9);
     lo - 0.05 * span..hi + (0.05 + top_extra) * span
+}
+
+/// The `top_extra` of [`padded`] that keeps the curves below an upper
+/// legend of `entries` rows on a plotting area about `plot_px` high: the
+/// legend takes 12 px plus 22 px a row from the top, and the data
+/// (`1.05` of the span above `lo`) ends below it.
+fn legend_room(entries: usize, plot_px: f64) -> f64 {
+    let taken = ((12.0 + 22.0 * entries as f64) / plot_px).min(0.8);
+    (1.05 / (1.0 - taken) - 1.1).max(0.2)
 }
 
 fn legend_box<'a, DB: DrawingBackend + 'a>(chart: &mut ChartContext<'a, DB, Xy>) -> DrawResult<DB> {
@@ -777,7 +818,8 @@ impl Figure for Distances<'_> {
             .flat_map(|r| [r.min_robot_distance, r.min_obstacle_clearance])
             .filter(|v| v.is_finite())
             .fold(0.0, f64::min);
-        let y = padded(lo, hi, 0.2);
+        let entries = 3 + usize::from(!run.model.obstacles.is_empty());
+        let y = padded(lo, hi, legend_room(entries, 320.0));
         let t_end = run.time(run.ticks.len() - 1);
         let mut chart = time_chart(&area, t_end, y.clone(), "distance (m)")?;
         let blue = draw::robot_colour(0);
@@ -1004,4 +1046,23 @@ fn frame<DB: DrawingBackend>(
         ))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_upper_legend_leaves_the_curves_below_it() {
+        for entries in 1..=6 {
+            let plot_px = 320.0;
+            let y = padded(0.0, 1.0, legend_room(entries, plot_px));
+            // Pixels from the top of the area down to the highest data point.
+            let from_top = (y.end - 1.0) / (y.end - y.start) * plot_px;
+            assert!(
+                from_top >= 12.0 + 22.0 * entries as f64 - 1e-9,
+                "{entries} rows: {from_top} px"
+            );
+        }
+    }
 }

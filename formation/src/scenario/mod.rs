@@ -54,28 +54,20 @@ impl Scenario {
     /// Parses TOML text (no validation).
     pub fn from_toml(text: &str) -> Result<Scenario, String> {
         toml::from_str(text).map_err(|e| {
-            let message = e.to_string();
             // An obstacle is read whole before its `type` picks the variant,
-            // so toml can only point at its `[[obstacles]]` header: name
-            // which obstacle it is.
-            let Some(span) = e.span() else {
-                return message;
-            };
-            let here = text.get(span.start..).and_then(|t| t.lines().next());
-            if here.is_none_or(|l| l.trim() != "[[obstacles]]") {
-                return message;
+            // so toml can only point at the list's first `[[obstacles]]`
+            // header, whichever entry is wrong: find the entry and the line.
+            let first_header = e
+                .span()
+                .and_then(|span| text.get(span.start..))
+                .and_then(|t| t.lines().next())
+                .is_some_and(|l| l.trim() == "[[obstacles]]");
+            if first_header {
+                if let Some(m) = obstacle_parse_error(text) {
+                    return m;
+                }
             }
-            // toml points at the list's first header whichever entry is
-            // wrong: read the entries one by one to find it.
-            let bad = text.parse::<toml::Table>().ok().and_then(|t| {
-                let list = t.get("obstacles")?.as_array()?.clone();
-                list.into_iter()
-                    .position(|o| o.try_into::<Obstacle>().is_err())
-            });
-            match bad {
-                Some(k) => format!("obstacles[{k}]: {message}"),
-                None => message,
-            }
+            e.to_string()
         })
     }
 
@@ -138,4 +130,41 @@ impl Scenario {
             _ => Err("give either `s1` and `s2`, or `varsigma` and `radius`".into()),
         }
     }
+}
+
+/// The first obstacle of a `[[obstacles]]` list that does not parse, as
+/// `obstacles[k]: <why> (line L: <the line>)`: the line of the field the
+/// reason names in that entry, else the entry's header.
+fn obstacle_parse_error(text: &str) -> Option<String> {
+    let table = text.parse::<toml::Table>().ok()?;
+    let list = table.get("obstacles")?.as_array()?;
+    let (k, why) = list.iter().enumerate().find_map(|(k, o)| {
+        o.clone()
+            .try_into::<Obstacle>()
+            .err()
+            .map(|e| (k, e.message().to_owned()))
+    })?;
+    let lines: Vec<&str> = text.lines().collect();
+    let header = lines
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| l.trim() == "[[obstacles]]")
+        .nth(k)
+        .map(|(i, _)| i)?;
+    let end = (header + 1..lines.len())
+        .find(|&i| lines[i].trim_start().starts_with('['))
+        .unwrap_or(lines.len());
+    // The field a message names, as `name`: its key line in this entry.
+    let field = why.split('`').nth(1).unwrap_or("");
+    let at = (header + 1..end)
+        .find(|&i| {
+            let key = lines[i].split('=').next().unwrap_or("").trim();
+            !field.is_empty() && (key == field || lines[i].contains(&format!("\"{field}\"")))
+        })
+        .unwrap_or(header);
+    Some(format!(
+        "obstacles[{k}]: {why} (line {}: `{}`)",
+        at + 1,
+        lines[at].trim()
+    ))
 }
