@@ -3,18 +3,20 @@
 #   narrow passage (paper Fig. 5, 6), self-organisation of 5 and 10 robots
 #   (Fig. 2) and the design map (Fig. F02).
 # (PNG, plus the small passage SVG; heat-map SVGs and the GIF stay in the run dirs.)
-# Usage: scripts/figures.sh [WORK_DIR]   (runs go to WORK_DIR, default out/figures)
+# Usage: scripts/figures.sh [WORK_DIR [FIGURES_DIR]]
+#   runs go to WORK_DIR (default out/figures), the figures to FIGURES_DIR
+#   (default docs/figures; the tests give a temporary one)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-out/figures}
-DOCS=docs/figures
+DOCS=${2:-docs/figures}
 cargo build --release --bins -p coordinator -p plots
 B=target/release
 mkdir -p "$WORK" "$DOCS"
 
 run() { # scenario name
     rm -rf "$WORK/$2"
-    "$B/coordinator" simulate "scenarios/$1.toml" --out "$WORK/$2" >/dev/null
+    "$B/coordinator" simulate "scenarios/$1.toml" --out "$WORK/$2" --no-plots >/dev/null
     "$B/render-run" "$WORK/$2" --png >/dev/null
 }
 

@@ -1,9 +1,9 @@
 //! Every script the README names, run as a user would (smoke runs): the
-//! main job, the outside kill of a launched robot, and the Rerun check's
-//! message where Rerun is absent. (`scripts/figures.sh` rewrites the
-//! committed figures and `scripts/fault_table.py` runs every fault for
-//! minutes; both are run by hand, see docs/faults.md. Only the fault
-//! table's clean-up when terminated is tested here, seconds into it.)
+//! main job, the outside kill of a launched robot, the figures (into a
+//! temporary directory), and the Rerun check's message where Rerun is
+//! absent. (`scripts/fault_table.py` runs every fault for minutes, by
+//! hand, see docs/faults.md; only its clean-up when terminated is tested
+//! here, seconds into it.)
 
 use e2e_tests::*;
 use std::process::Command;
@@ -185,4 +185,36 @@ fn fault_table_removes_its_temporary_files_when_terminated() {
     }
     assert_eq!(running(), Vec::<String>::new());
     let _ = std::fs::remove_dir_all(&tmp);
+}
+
+#[test]
+fn figures_script_renders_every_shipped_figure() {
+    // Into temporary directories: the committed docs/figures stay as they are.
+    let dir = temp_dir("figures");
+    let (work, figs) = (dir.join("work"), dir.join("figures"));
+    let r = run(
+        Command::new(root().join("scripts/figures.sh"))
+            .arg(&work)
+            .arg(&figs),
+        T,
+    );
+    r.expect_code(0);
+    for f in [
+        "narrow_passage.png",
+        "narrow_passage_trajectories.png",
+        "narrow_passage_forces.png",
+        "self_organize_5.png",
+        "self_organize_10.png",
+        "design_map.png",
+    ] {
+        let bytes = std::fs::read(figs.join(f)).unwrap_or_else(|e| panic!("{f}: {e}\n{r}"));
+        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{f} is not a PNG");
+        assert!(bytes.len() > 10_000, "{f} is only {} bytes", bytes.len());
+    }
+    let svg = std::fs::read_to_string(figs.join("narrow_passage.svg")).expect("passage svg");
+    assert!(svg.contains("<svg"), "narrow_passage.svg is not an SVG");
+    assert!(
+        !r.stderr.contains("\x1b["),
+        "colour codes in a redirected log:\n{r}"
+    );
 }
