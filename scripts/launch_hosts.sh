@@ -31,7 +31,8 @@
 # Traffic goes only to addresses inside these namespaces (10.77.H.0/24) or
 # to loopback. The namespaces are removed at the end, also on Ctrl-C.
 # Environment: RUN_ID (default: hosts-<pid>), BIN_DIR (default:
-# target/release), PORT (default 7447 in a namespace; a free port on
+# target/release; the robots run target/robot/robot-agent when that profile
+# is built and not older), PORT (default 7447 in a namespace; a free port on
 # loopback).
 # Exit: the coordinator's exit code; 2 for bad arguments.
 set -euo pipefail
@@ -52,15 +53,13 @@ done
 [[ "$hosts" =~ ^[0-9]+$ ]] && [ "$hosts" -ge 1 ] && [ "$hosts" -le 200 ] ||
   { echo "launch_hosts.sh: --hosts $hosts: give a whole number from 1 to 200" >&2; exit 2; }
 root=$(cd "$(dirname "$0")/.." && pwd)
-bin=${BIN_DIR:-$root/target/release}
+# shellcheck source=lib/launch.sh
+. "$root/scripts/lib/launch.sh"
 out=${out:-out/$(basename "${scenario%.toml}")-hosts}
 run_id=${RUN_ID:-hosts-$$}
-for b in coordinator robot-agent; do
-  [ -x "$bin/$b" ] || { echo "error: $bin/$b not found: run 'cargo build --release' first (or set BIN_DIR)" >&2; exit 2; }
-done
+launch_bins "$root"
 [ -f "$scenario" ] || { echo "error: scenario $scenario not found" >&2; exit 2; }
-summary=$("$bin/coordinator" validate "$scenario" --format json) || exit $?
-count=$(printf '%s' "$summary" | python3 -c 'import json, sys; print(json.load(sys.stdin)["robots"])')
+count=$(robot_count "$scenario")
 mkdir -p "$out" || { echo "error: cannot create $out" >&2; exit 3; }
 rm -f "$out/pids.json" "$out/robot_exits.json" "$out/coordinator.log" "$out"/robot-*.log
 
@@ -126,19 +125,13 @@ rm -f "$ready"
   --transport zenoh --listen "$listen" --ready-file "$ready" ${extra[@]+"${extra[@]}"}) \
   >"$out/coordinator.log" 2>&1 &
 coord=$!; pids+=("$coord")
-for _ in $(seq 1 600); do
-  [ -f "$ready" ] && break
-  kill -0 "$coord" 2>/dev/null || { wait "$coord"; exit $?; }
-  sleep 0.05
-done
-[ -f "$ready" ] || { echo "error: coordinator did not come up within 30 s; see $out/coordinator.log" >&2; exit 5; }
-rm -f "$ready"
+await_ready "$ready" "$coord" "$out/coordinator.log"
 
 robot=()
 for ((i = 0; i < count; i++)); do
   h=$((i % hosts))
   if [ "$isolation" = netns ]; then at="tcp/10.77.$((h + 1)).1:$port"; else at="$listen"; fi
-  (on "$(host_ns "$h")" "$bin/robot-agent" --run-id "$run_id" --id "$i" --scenario "$scenario" \
+  (on "$(host_ns "$h")" "$robot_bin" --run-id "$run_id" --id "$i" --scenario "$scenario" \
     --transport zenoh --connect "$at") </dev/null >"$out/robot-$i.log" 2>&1 &
   robot[$i]=$!; pids+=("$!")
 done
@@ -165,23 +158,12 @@ with open(path + ".tmp", "w") as f:
 os.replace(path + ".tmp", path)
 PY
 
-trap 'kill -INT "$coord" 2>/dev/null || true' INT
-trap 'kill -TERM "$coord" 2>/dev/null || true' TERM
-set +e
-wait "$coord"
-code=$?
-while kill -0 "$coord" 2>/dev/null; do
-  wait "$coord"
-  code=$?
-done
-# The coordinator's end of run stops every robot; a robot cut off from it
-# brakes and stops on its own once the Zenoh lease runs out.
+wait_coordinator "$coord"
+# A robot cut off from the coordinator brakes and stops on its own once
+# the Zenoh lease runs out.
 exits="{"
 for ((i = 0; i < count; i++)); do
-  pid=${robot[$i]}
-  for _ in $(seq 1 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.05; done
-  kill -0 "$pid" 2>/dev/null && kill -KILL "$pid" 2>/dev/null
-  wait "$pid"; rc=$?
+  reap "${robot[$i]}"; rc=$?
   exits+="\"$i\": {\"exit\": $rc},"
 done
 exits="${exits%,}}"

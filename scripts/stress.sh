@@ -4,6 +4,7 @@
 #
 #   scripts/stress.sh [--robots 8,64,256,1024,2048] [--ticks 300] [--out FILE]
 #                     [--timeout-s S] [--deadline-ms MS] [--work DIR] [--no-build]
+#                     [--profile robot|release]
 #                     [--no-fault] [--no-events] [--no-plot]
 #                     [--transport iceoryx2|zenoh]
 #
@@ -71,6 +72,7 @@ TIMEOUT_S=""
 DEADLINE_MS=""
 WORK=""
 BUILD=1
+PROFILE=robot
 FAULT=1
 EVENTS=1
 PLOT=1
@@ -86,6 +88,7 @@ while [[ $# -gt 0 ]]; do
         --work) WORK="$2"; shift 2 ;;
         --deadline-ms) DEADLINE_MS="$2"; shift 2 ;;
         --no-build) BUILD=0; shift ;;
+        --profile) PROFILE="$2"; shift 2 ;;
         --no-fault) FAULT=0; shift ;;
         --no-events) EVENTS=0; shift ;;
         --no-plot) PLOT=0; shift ;;
@@ -99,19 +102,35 @@ case "$TRANSPORT" in
     zenoh) [[ $ROBOTS_GIVEN -eq 1 ]] || ROBOTS="8,32,64" ;;
     *) echo "stress.sh: --transport $TRANSPORT: choose iceoryx2 or zenoh" >&2; exit 2 ;;
 esac
+case "$PROFILE" in
+    robot|release) ;;
+    *) echo "stress.sh: --profile $PROFILE: choose robot or release" >&2; exit 2 ;;
+esac
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$ROOT"
 if [[ $BUILD -eq 1 ]]; then
     PKGS=(-p coordinator -p robot-agent -p floor-bench)
     [[ $PLOT -eq 0 ]] || PKGS+=(-p plots)
     cargo build --release --bins "${PKGS[@]}" >&2
+    # The robot processes and the step floor's children in the robot
+    # profile (fat LTO, one codegen unit; Cargo.toml): the same code
+    # generation on both sides of the /step ratio.
+    if [[ $PROFILE == robot ]]; then
+        echo "stress.sh: building robot-agent and wakeup-floor in the robot profile (fat LTO; the first build takes minutes)" >&2
+        cargo build --profile robot --bins -p robot-agent -p floor-bench >&2
+    fi
+fi
+if [[ $PROFILE == robot && ! ( -x target/robot/robot-agent && -x target/robot/wakeup-floor ) ]]; then
+    echo "stress.sh: target/robot/{robot-agent,wakeup-floor} are not built (--no-build): using the release profile" >&2
+    PROFILE=release
 fi
 [[ -n "$WORK" ]] || WORK="$(dirname "$OUT")/stress_work"
 mkdir -p "$(dirname "$OUT")" "$WORK"
 
 export STRESS_ROBOTS="$ROBOTS" STRESS_TICKS="$TICKS" STRESS_OUT="$OUT" \
     STRESS_TIMEOUT_S="$TIMEOUT_S" STRESS_DEADLINE_MS="$DEADLINE_MS" STRESS_WORK="$WORK" STRESS_ROOT="$ROOT" \
-    STRESS_FAULT="$FAULT" STRESS_EVENTS="$EVENTS" STRESS_PLOT="$PLOT" STRESS_TRANSPORT="$TRANSPORT"
+    STRESS_FAULT="$FAULT" STRESS_EVENTS="$EVENTS" STRESS_PLOT="$PLOT" STRESS_TRANSPORT="$TRANSPORT" \
+    STRESS_PROFILE="$PROFILE"
 exec python3 - <<'PY'
 import json
 import os
@@ -126,7 +145,11 @@ import time
 root = os.environ["STRESS_ROOT"]
 bin_dir = os.path.join(root, "target", "release")
 coord = os.path.join(bin_dir, "coordinator")
-floor = os.path.join(bin_dir, "wakeup-floor")
+# The robots and the step floor in the profile asked for (--profile).
+profile = os.environ["STRESS_PROFILE"]
+robot_dir = os.path.join(root, "target", profile)
+robot_bin = os.path.join(robot_dir, "robot-agent")
+floor = os.path.join(robot_dir, "wakeup-floor")
 gen = os.path.join(root, "scenarios", "stress", "gen.py")
 ticks = int(os.environ["STRESS_TICKS"])
 out_path = os.environ["STRESS_OUT"]
@@ -290,7 +313,7 @@ def run_runtime(n, scen, d, rid, timeout, tag="run", extra=(), sample=True, pref
     err_f = os.path.join(d, f"{tag}.log")
     so, se = open(out_f, "w"), open(err_f, "w")
     args = list(prefix) + [coord, "run", scen, "--out", os.path.join(d, tag), "--force", "--spawn",
-            "--no-trace", "--json", "--run-id", rid,
+            "--no-trace", "--json", "--run-id", rid, "--robot-bin", robot_bin,
             "--join-timeout-s", str(int(max(60, timeout)))] + list(extra)
     if deadline_ms:
         args += ["--deadline-ms", deadline_ms]
@@ -530,7 +553,7 @@ for n in ns:
            "digest_match": None, "digest": None, "reference_digest": None,
            "notify_shortfalls": None, "runtime_failures": None, "wall_s": None,
            "shm_leftovers": None, "zenoh": None, "zenoh_tick_over_iceoryx2_tick": None,
-           "machine": machine}
+           "robot_profile": profile, "machine": machine}
     reasons = []
     scen = os.path.join(d, f"stress_{n}.toml")
     with open(scen, "w") as f:
@@ -692,6 +715,7 @@ m = machine
 print(f"machine: {m['cpu_model']}, nproc {m['nproc']} ({m['physical_cores']} physical cores), "
       f"Linux {m['kernel']}, {fmt(m['mem_total_kib'] and m['mem_total_kib'] / 1048576, '.1f')} GiB"
       f" (in every row's `machine`)")
+print(f"robots and step floor: the {profile} profile (target/{profile}/; each row's `robot_profile`)")
 zrows = [r for r in rows if r.get("zenoh")]
 if zrows:
     print(f"\n{'N':>5} {'iox t/s':>9} {'iox p50':>8} {'iox p99':>8} {'zenoh t/s':>9} {'zn p50':>8} {'zn p99':>8} "
