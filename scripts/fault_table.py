@@ -3,6 +3,7 @@
 (measured detection and re-formation figures) as Markdown.
 
     scripts/fault_table.py            (needs cargo build --release --bins)
+    scripts/fault_table.py --quick    (the first row only: a smoke run)
 """
 import atexit, json, os, re, shutil, signal, subprocess, sys, tempfile, time
 
@@ -99,10 +100,19 @@ def with_fixture(fixture, extra=()):
 
 
 rows = []
+QUICK = sys.argv[1:] == ["--quick"]
+if sys.argv[1:] and not QUICK:
+    sys.exit(f"usage: {sys.argv[0]} [--quick]")
 
 
 def row(fault, how, detect, reform, outcome):
     rows.append(f"| {fault} | {how} | {detect} | {reform} | {outcome} |")
+
+
+def print_table():
+    print("| fault | how | detection | re-formation | outcome |")
+    print("|---|---|---|---|---|")
+    print("\n".join(rows))
 
 
 def digest_ok(m, ref):
@@ -117,6 +127,9 @@ m = spawn(so5, f)
 x = m["runtime"]["failures"][0]
 row("robot killed (SIGKILL)", "`run --spawn --kill 2@800`, 5 robots", f"{x['detect_ms']:.1f} ms",
     f"{x['reformation_ticks']} ticks to a regular square", f"side CV {m['formation']['final_side_cv']:.4f}, {digest_ok(m, reference(so5, f))}")
+if QUICK:
+    print_table()
+    sys.exit(0)
 
 f = ["--kill", "0@600", "--kill", "1@1800", "--kill", "3@3000", "--kill", "4@4200"]
 m = spawn(np_, f)
@@ -202,6 +215,4 @@ else:
         f"all 5 robots stopped after {max(s['stopped_ms'] for s in stops)} ms", "-",
         f"robots exit {sorted({s['exit'] for s in stops})}")
 
-print("| fault | how | detection | re-formation | outcome |")
-print("|---|---|---|---|---|")
-print("\n".join(rows))
+print_table()

@@ -10,7 +10,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-out/figures}
 DOCS=${2:-docs/figures}
-cargo build --release --bins -p coordinator -p plots
+# The workspace's build, as scripts/test.sh makes it (building only some
+# packages unifies their features differently and rebuilds).
+cargo build --release --bins --quiet
 B=target/release
 mkdir -p "$WORK" "$DOCS"
 

@@ -109,9 +109,9 @@ esac
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$ROOT"
 if [[ $BUILD -eq 1 ]]; then
-    PKGS=(-p coordinator -p robot-agent -p floor-bench)
-    [[ $PLOT -eq 0 ]] || PKGS+=(-p plots)
-    cargo build --release --bins "${PKGS[@]}" >&2
+    # The workspace's build, as scripts/test.sh makes it (building only some
+    # packages unifies their features differently and rebuilds).
+    cargo build --release --bins >&2
     # The robot processes and the step floor's children in the robot
     # profile (fat LTO, one codegen unit; Cargo.toml): the same code
     # generation on both sides of the /step ratio.

@@ -1,9 +1,9 @@
 //! Every script the README names, run as a user would (smoke runs): the
 //! main job, the outside kill of a launched robot, the figures (into a
-//! temporary directory), and the Rerun check's message where Rerun is
-//! absent. (`scripts/fault_table.py` runs every fault for minutes, by
-//! hand, see docs/faults.md; only its clean-up when terminated is tested
-//! here, seconds into it.)
+//! temporary directory), the fault table's first row (`--quick`; the
+//! whole table runs for minutes, by hand, see docs/faults.md), the fault
+//! table's clean-up when terminated, and the Rerun check's message where
+//! Rerun is absent.
 
 use e2e_tests::*;
 use std::process::Command;
@@ -217,4 +217,28 @@ fn figures_script_renders_every_shipped_figure() {
         !r.stderr.contains("\x1b["),
         "colour codes in a redirected log:\n{r}"
     );
+}
+
+#[test]
+fn fault_table_quick_measures_its_first_row() {
+    let r = run(
+        Command::new("python3")
+            .arg(root().join("scripts/fault_table.py"))
+            .arg("--quick"),
+        T,
+    );
+    r.expect_code(0);
+    let lines: Vec<&str> = r.stdout.lines().collect();
+    assert_eq!(lines.len(), 3, "{r}");
+    assert!(lines[0].starts_with("| fault | how | detection |"), "{r}");
+    let row = lines[2];
+    assert!(row.starts_with("| robot killed (SIGKILL) |"), "{r}");
+    assert!(row.contains("digest = reference"), "{r}");
+    // Detection is measured: a number of milliseconds.
+    let detect = row.split('|').nth(3).unwrap_or("").trim();
+    let ms: f64 = detect
+        .trim_end_matches(" ms")
+        .parse()
+        .unwrap_or_else(|_| panic!("detection `{detect}`"));
+    assert!(ms >= 0.0 && ms < 1000.0, "{detect}");
 }

@@ -14,7 +14,16 @@ fn stress_script_smoke_run_reports_matching_rows() {
     let out = dir.join("stress.json");
     let r = run(
         Command::new(root().join("scripts/stress.sh"))
-            .args(["--robots", "8,64", "--ticks", "200", "--no-build", "--profile", "release", "--out"])
+            .args([
+                "--robots",
+                "8,64",
+                "--ticks",
+                "200",
+                "--no-build",
+                "--profile",
+                "release",
+                "--out",
+            ])
             .arg(&out)
             .arg("--work")
             .arg(dir.join("work"))
