@@ -466,6 +466,6 @@ fn a_malformed_obstacle_is_quoted_at_its_own_field() {
         e.starts_with("obstacles[1]: unknown field `vertixes`"),
         "{e}"
     );
-    assert!(e.contains(&format!("(line {line}: `vertixes = ")), "{e}");
+    assert!(e.contains(&format!("(at line {line}: `vertixes = ")), "{e}");
     assert!(!e.contains("[[obstacles]]"), "{e}");
 }

@@ -249,7 +249,7 @@ fn label_spot(run: &Run, view: &View, m: usize, cx: f64, (bottom, top): (f64, f6
         let y = if above { top + d } else { bottom - d };
         formation::obstacle::min_clearance(&run.model.obstacles, Vector2::new(x, y))
     };
-    let preferred = m % 2 == 0;
+    let preferred = m.is_multiple_of(2);
     if clear(cx, preferred) >= 2.0 * d {
         return (preferred, cx);
     }

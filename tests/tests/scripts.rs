@@ -240,5 +240,5 @@ fn fault_table_quick_measures_its_first_row() {
         .trim_end_matches(" ms")
         .parse()
         .unwrap_or_else(|_| panic!("detection `{detect}`"));
-    assert!(ms >= 0.0 && ms < 1000.0, "{detect}");
+    assert!((0.0..1000.0).contains(&ms), "{detect}");
 }

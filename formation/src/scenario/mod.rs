@@ -133,7 +133,7 @@ impl Scenario {
 }
 
 /// The first obstacle of a `[[obstacles]]` list that does not parse, as
-/// `obstacles[k]: <why> (line L: <the line>)`: the line of the field the
+/// `obstacles[k]: <why> (at line L: <the line>)`: the line of the field the
 /// reason names in that entry, else the entry's header.
 fn obstacle_parse_error(text: &str) -> Option<String> {
     let table = text.parse::<toml::Table>().ok()?;
@@ -163,7 +163,7 @@ fn obstacle_parse_error(text: &str) -> Option<String> {
         })
         .unwrap_or(header);
     Some(format!(
-        "obstacles[{k}]: {why} (line {}: `{}`)",
+        "obstacles[{k}]: {why} (at line {}: `{}`)",
         at + 1,
         lines[at].trim()
     ))
