@@ -310,7 +310,7 @@ impl SweepPlan {
     pub fn new(base_text: &str, axes: Vec<Axis>, seeds: u64) -> Result<SweepPlan, SweepError> {
         let base: toml::Table =
             toml::from_str(base_text).map_err(|e| SweepError::Base(e.to_string()))?;
-        Scenario::from_toml(base_text).map_err(SweepError::Base)?;
+        Scenario::from_toml(base_text).map_err(|e| SweepError::Base(e.to_string()))?;
         if seeds == 0 {
             return Err(SweepError::Size("--seeds must be at least 1".into()));
         }
@@ -364,7 +364,8 @@ impl SweepPlan {
             let mut tree = self.base.clone();
             a.path.set(&mut tree, a.values[0].clone())?;
             let text = toml::to_string(&tree).map_err(|e| SweepError::Base(e.to_string()))?;
-            if let Err(message) = Scenario::from_toml(&text) {
+            if let Err(e) = Scenario::from_toml(&text) {
+                let message = e.to_string();
                 if let Some(line) = message.lines().find(|l| l.contains("unknown field")) {
                     return Err(SweepError::UnknownField {
                         path: a.path.as_str().to_owned(),
@@ -485,7 +486,7 @@ impl SweepPlan {
         row.seed = seed;
         let scenario = match Scenario::from_toml(&text) {
             Ok(s) => s,
-            Err(e) => return Some(row.invalid(parse_message(&e))),
+            Err(e) => return Some(row.invalid(parse_message(&e.to_string()))),
         };
         row.scenario_hash = Some(scenario.hash().iter().map(|b| format!("{b:02x}")).collect());
         let (model, init) = match scenario.compile() {

@@ -313,6 +313,7 @@ enum Outcome {
 fn check(text: &str) -> Result<Outcome, String> {
     let s = match Scenario::from_toml(text) {
         Err(e) => {
+            let e = e.to_string();
             // toml's message: "TOML parse error at line L, column C", the
             // line with the offending span marked, then the reason (which
             // names a missing or unknown field in backquotes).

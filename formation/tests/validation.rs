@@ -105,7 +105,7 @@ fn every_problem_is_reported_at_once() {
 #[test]
 fn unknown_fields_are_refused_with_their_name() {
     let t = base().replace("dt = 0.01", "dt = 0.01\ndtt = 0.02");
-    let e = Scenario::from_toml(&t).unwrap_err();
+    let e = Scenario::from_toml(&t).unwrap_err().to_string();
     assert!(e.contains("dtt"), "{e}");
 }
 
@@ -198,7 +198,9 @@ fn points_with_more_or_fewer_than_two_numbers_are_refused() {
     ] {
         assert!(base.contains(from), "{from}");
         let text = base.replacen(from, to, 1);
-        let e = formation::Scenario::from_toml(&text).expect_err(to);
+        let e = formation::Scenario::from_toml(&text)
+            .expect_err(to)
+            .to_string();
         assert!(e.contains("exactly 2 numbers"), "{to}: {e}");
     }
     // The file as shipped still loads, and its canonical JSON round-trips.
@@ -447,7 +449,9 @@ fn a_malformed_obstacle_is_named_by_its_index() {
         "vertices = [[], [-0.15, -3.0]",
         1,
     );
-    let e = Scenario::from_toml(&text).expect_err("malformed");
+    let e = Scenario::from_toml(&text)
+        .expect_err("malformed")
+        .to_string();
     assert!(e.starts_with("obstacles[1]: "), "{e}");
 }
 
@@ -461,7 +465,9 @@ fn a_malformed_obstacle_is_quoted_at_its_own_field() {
         .position(|l| l.starts_with("vertixes"))
         .expect("the edited line")
         + 1;
-    let e = Scenario::from_toml(&text).expect_err("malformed");
+    let e = Scenario::from_toml(&text)
+        .expect_err("malformed")
+        .to_string();
     assert!(
         e.starts_with("obstacles[1]: unknown field `vertixes`"),
         "{e}"

@@ -364,12 +364,11 @@ impl Run {
     /// `metrics.json` from a run's output directory.
     pub(crate) fn load(dir: &Path) -> Result<Run, PlotError> {
         let sc_path = dir.join("scenario.json");
-        let scenario = Scenario::from_canonical_json(&read(&sc_path)?).map_err(|message| {
-            PlotError::Scenario {
+        let scenario =
+            Scenario::from_canonical_json(&read(&sc_path)?).map_err(|e| PlotError::Scenario {
                 path: sc_path.clone(),
-                message,
-            }
-        })?;
+                message: e.to_string(),
+            })?;
         let (model, _init) = scenario.compile().map_err(|issues| PlotError::Scenario {
             path: sc_path.clone(),
             message: issues.to_string(),

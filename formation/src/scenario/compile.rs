@@ -35,7 +35,7 @@ impl Scenario {
         self.validate_parameters()?;
         let fpf = self
             .fpf_params()
-            .map_err(|e| Issues(vec![Issue::new("fpf", e)]))?;
+            .map_err(|e| Issues(vec![Issue::new("fpf", e.to_string())]))?;
         let design_radius = crate::design_map::scaled_radius(fpf.kv, fpf.varsigma())
             .map_err(|e| Issues(vec![Issue::new("fpf", e.to_string())]))?
             / fpf.s1;

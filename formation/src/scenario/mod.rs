@@ -21,6 +21,29 @@ use crate::obstacle::Obstacle;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
+/// Why scenario text does not parse (before any validation).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ParseError {
+    /// TOML that does not fit the schema (unknown field, wrong type, ...):
+    /// the parser's message, with the line.
+    #[error("{0}")]
+    Toml(String),
+    /// The canonical JSON form does not parse: the parser's message.
+    #[error("{0}")]
+    Json(String),
+}
+
+/// Why the `[fpf]` table's parameters could not be resolved.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FpfSpecError {
+    /// Neither or both of the two forms were given.
+    #[error("give either `s1` and `s2`, or `varsigma` and `radius`")]
+    Form,
+    /// The radius form has no ring of minima through the design map.
+    #[error(transparent)]
+    DesignMap(#[from] crate::design_map::DesignMapError),
+}
+
 /// Why a scenario could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
@@ -38,7 +61,7 @@ pub enum ScenarioError {
         /// The file.
         path: PathBuf,
         /// The parser's message, with line and column.
-        message: String,
+        message: ParseError,
     },
     /// The file parsed but its values are invalid.
     #[error("scenario {path} is invalid: {issues}")]
@@ -52,7 +75,7 @@ pub enum ScenarioError {
 
 impl Scenario {
     /// Parses TOML text (no validation).
-    pub fn from_toml(text: &str) -> Result<Scenario, String> {
+    pub fn from_toml(text: &str) -> Result<Scenario, ParseError> {
         toml::from_str(text).map_err(|e| {
             // An obstacle is read whole before its `type` picks the variant,
             // so toml can only point at the list's first `[[obstacles]]`
@@ -64,10 +87,10 @@ impl Scenario {
                 .is_some_and(|l| l.trim() == "[[obstacles]]");
             if first_header {
                 if let Some(m) = obstacle_parse_error(text) {
-                    return m;
+                    return ParseError::Toml(m);
                 }
             }
-            e.to_string()
+            ParseError::Toml(e.to_string())
         })
     }
 
@@ -97,8 +120,8 @@ impl Scenario {
     }
 
     /// Parses the canonical text.
-    pub fn from_canonical_json(text: &str) -> Result<Scenario, String> {
-        serde_json::from_str(text).map_err(|e| e.to_string())
+    pub fn from_canonical_json(text: &str) -> Result<Scenario, ParseError> {
+        serde_json::from_str(text).map_err(|e| ParseError::Json(e.to_string()))
     }
 
     /// SHA-256 of the canonical text: two files that parse to the same
@@ -108,7 +131,7 @@ impl Scenario {
     }
 
     /// The FPF parameters, resolving `varsigma` + `radius` through the design map.
-    pub fn fpf_params(&self) -> Result<FpfParams, String> {
+    pub fn fpf_params(&self) -> Result<FpfParams, FpfSpecError> {
         let f = &self.fpf;
         match (f.s1, f.s2, f.varsigma, f.radius) {
             (Some(s1), Some(s2), None, None) => Ok(FpfParams {
@@ -118,8 +141,7 @@ impl Scenario {
                 gain: f.gain,
             }),
             (None, None, Some(vs), Some(r)) => {
-                let (s1, s2) = crate::design_map::spreads_for_radius(f.kv, vs, r)
-                    .map_err(|e| e.to_string())?;
+                let (s1, s2) = crate::design_map::spreads_for_radius(f.kv, vs, r)?;
                 Ok(FpfParams {
                     kv: f.kv,
                     s1,
@@ -127,7 +149,7 @@ impl Scenario {
                     gain: f.gain,
                 })
             }
-            _ => Err("give either `s1` and `s2`, or `varsigma` and `radius`".into()),
+            _ => Err(FpfSpecError::Form),
         }
     }
 }

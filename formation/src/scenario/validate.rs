@@ -140,7 +140,7 @@ impl Scenario {
                 },
             },
             Err(e) => {
-                issues.push(Issue::new("fpf", e));
+                issues.push(Issue::new("fpf", e.to_string()));
                 None
             }
         }
