@@ -24,20 +24,45 @@ for _sig in (signal.SIGTERM, signal.SIGHUP):
 STARTED = []
 
 
-def background(args, **kw):
+def background(args, run_id, **kw):
     p = subprocess.Popen(args, start_new_session=True, **kw)
-    STARTED.append(p)
+    STARTED.append((p, run_id))
     return p
 
 
+def remove_leftovers(rid):
+    """What a killed run of ours left in shared memory and its root path
+    (this user's files only, as ipc-types/src/run.rs names them)."""
+    import glob
+    for f in glob.glob(f"/dev/shm/fpf{os.geteuid()}_{rid}.*"):
+        try:
+            if os.lstat(f).st_uid == os.geteuid():
+                os.unlink(f)
+        except OSError:
+            pass
+    shutil.rmtree(f"/dev/shm/fpf-{os.geteuid()}/{rid}", ignore_errors=True)
+
+
 def end_started():
-    for p in STARTED:
+    # SIGTERM first: launch.sh hands it to its coordinator, which ends the
+    # run and cleans up; SIGKILL only for what is left after 5 s, and then
+    # the run's files go by hand.
+    for p, _ in STARTED:
         if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+    for p, rid in STARTED:
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
             try:
                 os.killpg(p.pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
             p.wait()
+        remove_leftovers(rid)
 
 
 atexit.register(end_started)
@@ -88,11 +113,11 @@ def with_fixture(fixture, extra=()):
     rid = f"ft{os.getpid() % 10000}{n}"
     env = dict(os.environ, FAULT_TICK="50", FAULT_HANG_MS="1500")
     c = background([os.path.join(B, "coordinator"), "run", os.path.join(SC, "self_organize_5.toml"), "--out", d,
-                          "--run-id", rid, "--ready-file", ready, "--no-trace", *extra],
+                          "--run-id", rid, "--ready-file", ready, "--no-trace", *extra], rid,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     while not os.path.exists(ready):
         time.sleep(0.01)
-    procs = [background([os.path.join(B, fixture if i == 3 else "robot-agent"), "--run-id", rid, "--id", str(i)],
+    procs = [background([os.path.join(B, fixture if i == 3 else "robot-agent"), "--run-id", rid, "--id", str(i)], rid,
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i in range(5)]
     c.wait(timeout=300)
     codes = [p.wait(timeout=60) for p in procs]
@@ -148,7 +173,7 @@ row("killed robot restarted", "`--kill 1@800 --restart 1@3000`", f"rejoin {rj['j
 d = out_dir()
 lp = long_scenario("narrow_passage.toml")
 env = dict(os.environ, RUN_ID=f"fx{os.getpid() % 10000}")
-L = background([os.path.join(ROOT, "scripts", "launch.sh"), lp, d], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+L = background([os.path.join(ROOT, "scripts", "launch.sh"), lp, d], env["RUN_ID"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 time.sleep(2.0)
 subprocess.run([os.path.join(ROOT, "scripts", "fault.sh"), d, "2"], check=True, stdout=subprocess.DEVNULL)
 time.sleep(1.0)
@@ -174,7 +199,7 @@ row("robot hangs", "fixture `hang_at_tick`, `--deadline-ms 300`", f"{x['detect_m
 # Coordinator SIGKILLed: every robot must stop by itself.
 d = out_dir()
 env = dict(os.environ, RUN_ID=f"fc{os.getpid() % 10000}")
-L = background([os.path.join(ROOT, "scripts", "launch.sh"), lp, d], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+L = background([os.path.join(ROOT, "scripts", "launch.sh"), lp, d], env["RUN_ID"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 time.sleep(2.0)
 pids = json.load(open(os.path.join(d, "pids.json")))
 t0 = time.time()

@@ -184,6 +184,26 @@ fn fault_table_removes_its_temporary_files_when_terminated() {
         std::thread::sleep(Duration::from_millis(50));
     }
     assert_eq!(running(), Vec::<String>::new());
+    // Nor any shared memory of its launch.sh runs, whose ids are fx or fc
+    // and its pid, as fault_table.py names them.
+    let tag = (child.id() % 10000).to_string();
+    let uid = unsafe { libc::geteuid() };
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .chain(
+            std::fs::read_dir(format!("/dev/shm/fpf-{uid}"))
+                .into_iter()
+                .flatten(),
+        )
+        .filter_map(|e| Some(e.ok()?.file_name().to_string_lossy().into_owned()))
+        .filter(|f| {
+            ["fx", "fc"].iter().any(|k| {
+                let id = format!("{k}{tag}");
+                f == &id || f.starts_with(&format!("fpf{uid}_{id}."))
+            })
+        })
+        .collect();
+    assert_eq!(left, Vec::<String>::new(), "shared memory left behind");
     let _ = std::fs::remove_dir_all(&tmp);
 }
 
