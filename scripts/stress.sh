@@ -258,6 +258,12 @@ def fd_count(pid):
         return None
 
 
+def robot_fds(pids):
+    """The most descriptors any of these robot processes holds."""
+    counts = [c for c in (fd_count(r) for r in pids) if c is not None]
+    return max(counts) if counts else None
+
+
 def shm_files(rid):
     import glob
     return glob.glob(f"/dev/shm/fpf{os.geteuid()}_{rid}.*")
@@ -322,7 +328,7 @@ def run_runtime(n, scen, d, rid, timeout, tag="run", extra=(), sample=True, pref
     # line "robots joined" is what the sampler waits for.
     env = dict(os.environ, RUST_LOG=os.environ.get("RUST_LOG", "coordinator=info,warn"))
     p = subprocess.Popen(args, stdout=so, stderr=se, text=True, start_new_session=True, env=env)
-    samples = []  # (robot pids seen, pss list, coordinator fds)
+    samples = []  # (robot pids seen, pss list, coordinator fds, most fds of a robot)
     joined_at = None
     timed_out = False
     last_sample = 0.0
@@ -354,7 +360,7 @@ def run_runtime(n, scen, d, rid, timeout, tag="run", extra=(), sample=True, pref
             if len(robots) >= n:
                 pss = [v for v in (pss_kib(r) for r in robots) if v is not None]
                 if pss:
-                    pre = (len(robots), pss, fd_count(p.pid))
+                    pre = (len(robots), pss, fd_count(p.pid), robot_fds(robots))
             last_pre = time.monotonic()
         # One sample after the join: reading smaps_rollup of every robot
         # costs CPU the run would use (with three, N = 1024 measured 61
@@ -364,7 +370,7 @@ def run_runtime(n, scen, d, rid, timeout, tag="run", extra=(), sample=True, pref
             pss = [v for v in (pss_kib(r) for r in robots) if v is not None]
             fds = fd_count(p.pid)
             if p.poll() is None and pss:
-                samples.append((len(robots), pss, fds))
+                samples.append((len(robots), pss, fds, robot_fds(robots)))
             last_sample = time.monotonic()
         time.sleep(0.02)
     code = p.wait()
@@ -548,7 +554,7 @@ for n in ns:
            "multi_tick_over_reference_tick": None,
            "step_floor_over_futex_floor": None,
            "step_floor_tick_over_reference_tick": None,
-           "startup_s": None, "robot_pss_kib": None, "coordinator_fds": None,
+           "startup_s": None, "robot_pss_kib": None, "coordinator_fds": None, "robot_fds_max": None,
            "detect_ms": None, "detect_ms_note": None, "fault": None,
            "digest_match": None, "digest": None, "reference_digest": None,
            "notify_shortfalls": None, "runtime_failures": None, "wall_s": None,
@@ -618,11 +624,12 @@ for n in ns:
         reasons.append("runtime " + ("timed out" if code is None else f"exited {code}") + f": {e}")
     if samples:
         full = [s for s in samples if s[0] >= n] or samples
-        robots_seen, pss, fds = full[-1]
+        robots_seen, pss, fds, rfds = full[-1]
         row["robot_pss_kib"] = {"median": statistics.median(pss), "max": max(pss),
                                 "processes_sampled": len(pss), "samples": len(samples),
                                 "sampled": sampled}
         row["coordinator_fds"] = max(s[2] for s in samples if s[2] is not None) if any(s[2] is not None for s in samples) else None
+        row["robot_fds_max"] = rfds
     # 3b. The same run woken by iceoryx2 events (the fallback).
     if events_on:
         erid = f"se{n}-{os.getpid() % 100000}"
@@ -693,7 +700,7 @@ def fmt(v, spec):
     return "-" if v is None else format(v, spec)
 
 
-hdr = f"{'N':>5} {'status':>6} {'ticks/s':>9} {'events':>8} {'p50 us':>9} {'p99 us':>9} {'ref t/s':>9} {'pipe t/s':>9} {'futex t/s':>9} {'step t/s':>9} {'/ref':>6} {'/futex':>6} {'/step':>6} {'start s':>7} {'PSS med/max KiB':>16} {'fds':>6} {'detect ms':>9} digest"
+hdr = f"{'N':>5} {'status':>6} {'ticks/s':>9} {'events':>8} {'p50 us':>9} {'p99 us':>9} {'ref t/s':>9} {'pipe t/s':>9} {'futex t/s':>9} {'step t/s':>9} {'/ref':>6} {'/futex':>6} {'/step':>6} {'start s':>7} {'PSS med/max KiB':>16} {'fds':>6} {'r fds':>5} {'detect ms':>9} digest"
 print(hdr)
 for r in rows:
     lat = r["tick_latency_us"] or {}
@@ -707,7 +714,7 @@ for r in rows:
           f"{fmt(r['floor_ticks_per_second']['futex_step'], '.1f'):>9} "
           f"{fmt(r['ratio_to_reference'], '.2f'):>6} {fmt(r['ratio_to_floor']['futex'], '.2f'):>6} "
           f"{fmt(r['ratio_to_floor']['futex_step'], '.2f'):>6} "
-          f"{fmt(r['startup_s'], '.2f'):>7} {pss_s:>16} {fmt(r['coordinator_fds'], 'd'):>6} {fmt(r['detect_ms'], '.1f'):>9} {dm}")
+          f"{fmt(r['startup_s'], '.2f'):>7} {pss_s:>16} {fmt(r['coordinator_fds'], 'd'):>6} {fmt(r['robot_fds_max'], 'd'):>5} {fmt(r['detect_ms'], '.1f'):>9} {dm}")
     if r["status"] != "ok":
         print(f"      failed: {r['reason']}")
 print(f"wrote {out_path}")

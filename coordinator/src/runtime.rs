@@ -284,17 +284,17 @@ impl RunOutcome {
 
 /// Refuses a run whose robots need more open files than the limit allows.
 fn check_fd_limit(cfg: &RunConfig) -> Result<(), Failure> {
-    let fd_limit = raise_fd_limit();
-    tracing::debug!(fd_limit, "file descriptor limit");
     // Measured: about 6.1 descriptors per robot with the futex wake-up,
-    // 8.1 with iceoryx2 events (N = 256 to 2048); a run past the limit
-    // would fail half-way through its start-up instead.
+    // 8.1 with iceoryx2 events (N = 256 to 4096; docs/performance.md); a
+    // run past the limit would fail half-way through its start-up instead.
     let per_robot = match cfg.wake {
         Wake::Futex => 7,
         Wake::Events => 9,
     };
     let n = cfg.scenario.robots.count;
     let needed = per_robot * n as u64 + 64;
+    let fd_limit = raise_fd_limit(needed);
+    tracing::debug!(fd_limit, needed, "file descriptor limit");
     if fd_limit > 0 && fd_limit < needed {
         return Err(invalid(format!(
             "robots.count = {n} needs about {needed} open files in the coordinator, but its limit is {fd_limit}: raise the hard limit (ulimit -Hn, LimitNOFILE) or run fewer robots"
@@ -556,23 +556,42 @@ fn tick_loop<L: CoordinatorLink>(
     })
 }
 
-/// Raises the soft limit on open files to the hard limit: each robot costs
-/// the coordinator a few descriptors, and iceoryx2's `notify()` silently
-/// skips listeners it cannot reach.
-pub fn raise_fd_limit() -> u64 {
+/// Raises the soft limit on open files to at least `needed`: to the hard
+/// limit, and past it where this process may raise the hard limit too
+/// (root, or `CAP_SYS_RESOURCE`; never past the kernel's `fs.nr_open`).
+/// Each robot costs the coordinator a few descriptors, and iceoryx2's
+/// `notify()` silently skips listeners it cannot reach. Returns the soft
+/// limit now in force (0 if it cannot be read).
+pub fn raise_fd_limit(needed: u64) -> u64 {
+    let mut r = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
     // SAFETY: getrlimit/setrlimit with a valid pointer to a local struct.
     unsafe {
-        let mut r = libc::rlimit {
-            rlim_cur: 0,
-            rlim_max: 0,
-        };
-        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) == 0 {
-            if r.rlim_cur < r.rlim_max {
-                r.rlim_cur = r.rlim_max;
-                let _ = libc::setrlimit(libc::RLIMIT_NOFILE, &r);
+        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) != 0 {
+            return 0;
+        }
+        if r.rlim_max < needed {
+            let nr_open = std::fs::read_to_string("/proc/sys/fs/nr_open")
+                .ok()
+                .and_then(|s| s.trim().parse::<u64>().ok())
+                .unwrap_or(needed);
+            let want = needed.min(nr_open).max(r.rlim_max);
+            let raised = libc::rlimit {
+                rlim_cur: want,
+                rlim_max: want,
+            };
+            // Fails with EPERM for an unprivileged user: the hard limit
+            // then stays, and the caller names the fix.
+            if libc::setrlimit(libc::RLIMIT_NOFILE, &raised) == 0 {
+                return want;
             }
-            return r.rlim_cur;
+        }
+        if r.rlim_cur < r.rlim_max {
+            r.rlim_cur = r.rlim_max;
+            let _ = libc::setrlimit(libc::RLIMIT_NOFILE, &r);
         }
     }
-    0
+    r.rlim_cur
 }

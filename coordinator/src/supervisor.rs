@@ -33,6 +33,7 @@ impl Supervisor {
 
     /// Starts (or starts again) the robot-agent of `id`.
     pub fn spawn_one(&mut self, id: u32) -> Result<(), Failure> {
+        mark_cloexec_from(3);
         let child = Command::new(&self.bin)
             .args(["--run-id", self.run.as_str(), "--id", &id.to_string()])
             .args(&self.extra)
@@ -121,5 +122,68 @@ impl Supervisor {
             std::thread::sleep(Duration::from_millis(5));
         }
         codes
+    }
+}
+
+/// Marks every descriptor from `first` on close-on-exec. iceoryx2 opens
+/// its shared-memory files without `O_CLOEXEC`, so without this every
+/// robot inherits the coordinator's descriptors at the moment of its
+/// spawn (about 2 per robot of the run: 166 per robot at N = 64, 2088 at
+/// N = 1024, 2 M in all), and each spawn copies that table. Done before
+/// every spawn, since iceoryx2 opens more as robots join.
+fn mark_cloexec_from(first: u32) {
+    // SAFETY: close_range(2) with CLOSE_RANGE_CLOEXEC only sets a flag on
+    // this process's descriptors; it closes nothing.
+    let r = unsafe {
+        libc::syscall(
+            libc::SYS_close_range,
+            first,
+            u32::MAX,
+            libc::CLOSE_RANGE_CLOEXEC,
+        )
+    };
+    if r == 0 {
+        return;
+    }
+    // Kernels before 5.11: set the flag one descriptor at a time.
+    let Ok(dir) = std::fs::read_dir("/proc/self/fd") else {
+        return;
+    };
+    let fds: Vec<i32> = dir
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+        .filter(|&fd: &i32| fd >= first as i32)
+        .collect();
+    for fd in fds {
+        // SAFETY: F_GETFD/F_SETFD on a descriptor number; a closed one
+        // (the directory's own) just fails.
+        unsafe {
+            let flags = libc::fcntl(fd, libc::F_GETFD);
+            if flags >= 0 {
+                libc::fcntl(fd, libc::F_SETFD, flags | libc::FD_CLOEXEC);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cloexec(fd: i32) -> bool {
+        // SAFETY: F_GETFD on a descriptor this test owns.
+        unsafe { libc::fcntl(fd, libc::F_GETFD) & libc::FD_CLOEXEC != 0 }
+    }
+
+    #[test]
+    fn descriptors_opened_without_cloexec_are_not_inherited() {
+        // SAFETY: open(2) of /dev/null without O_CLOEXEC, closed below.
+        let fd = unsafe { libc::open(c"/dev/null".as_ptr(), libc::O_RDONLY) };
+        assert!(fd >= 3);
+        assert!(!cloexec(fd), "the test needs an inheritable descriptor");
+        mark_cloexec_from(3);
+        assert!(cloexec(fd));
+        assert!(!cloexec(2), "stderr must stay inherited");
+        // SAFETY: closing the descriptor opened above.
+        unsafe { libc::close(fd) };
     }
 }

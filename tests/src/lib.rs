@@ -334,6 +334,8 @@ pub fn long_scenario(name: &str, ticks: u64) -> TempFile {
     for line in text.lines() {
         if line.starts_with("max_ticks") {
             out.push_str(&format!("max_ticks = {ticks}\n"));
+        } else if line.starts_with("when_settled") {
+            // Set below, once.
         } else {
             out.push_str(line);
             out.push('\n');

@@ -299,3 +299,53 @@ fn a_routed_map_with_trail_guidance_matches_simulate_bit_for_bit() {
     assert!(m["route"]["waypoints"].as_array().unwrap().len() > 2);
     assert_clean(&rid);
 }
+
+/// The pids of the live robot-agent processes of run `rid`.
+fn robot_pids(rid: &ipc_types::RunId) -> Vec<u32> {
+    let want = format!("--run-id\0{}\0", rid.as_str());
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|c| {
+                let c = String::from_utf8_lossy(&c);
+                c.contains("robot-agent") && c.contains(&want)
+            })
+        })
+        .collect()
+}
+
+#[test]
+fn spawned_robots_do_not_inherit_the_coordinators_descriptors() {
+    let out = temp_dir("fds");
+    let rid = run_id("fd");
+    let sc = long_scenario("swarm_64.toml", 10_000_000);
+    let mut coord = start(
+        coordinator_run(&sc, &out, rid.as_str())
+            .arg("--spawn")
+            .arg("--no-trace"),
+    );
+    let end = std::time::Instant::now() + Duration::from_secs(60);
+    while robot_pids(&rid).len() < 64
+        && std::time::Instant::now() < end
+        && coord.try_wait().unwrap().is_none()
+    {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // Let the last ones open their ports.
+    std::thread::sleep(Duration::from_millis(1000));
+    let fds: Vec<usize> = robot_pids(&rid)
+        .iter()
+        .filter_map(|p| Some(std::fs::read_dir(format!("/proc/{p}/fd")).ok()?.count()))
+        .collect();
+    signal(coord.id(), libc::SIGINT);
+    let r = finish(coord, "coordinator".into(), Duration::from_secs(60));
+    assert_eq!(r.code(), Some(130), "{r}");
+    assert_eq!(fds.len(), 64, "robots found: {fds:?}");
+    // A robot's own ports take about 23; a robot that inherited what the
+    // coordinator holds when it spawns would hold about 2 more per robot
+    // of the run (166 each at N = 64, measured with the inheritance).
+    let most = *fds.iter().max().unwrap();
+    assert!(most < 40, "a robot holds {most} descriptors: {fds:?}");
+    assert_clean(&rid);
+}
