@@ -2,7 +2,7 @@
 # The many-robots stress benchmark, side by side with the machine's wake-up
 # floor, all measured in the same run.
 #
-#   scripts/stress.sh [--robots 8,64,256,1024,2048] [--ticks 300] [--out FILE]
+#   scripts/stress.sh [--robots 8,64,256,1024,2048] [--ticks 300] [--repeats 3] [--out FILE]
 #                     [--timeout-s S] [--deadline-ms MS] [--work DIR] [--no-build]
 #                     [--profile robot|release]
 #                     [--no-fault] [--no-events] [--no-plot]
@@ -38,6 +38,12 @@
 #      bytes on the wire per tick (IP packets: Zenoh framing, TCP/IP headers,
 #      the joins and keep-alives included, divided by the ticks run). Without
 #      namespaces the bytes are not measured (null, with a note).
+# With --repeats K (default 3) the step floor and the runtime run K times
+# each, alternating (the first pair is steps 1 and 3 above): the row's
+# ticks/s, step floor and /step ratio are the medians, each repeat's ratio
+# pairs it with the step floor run just before it, and the range of those
+# ratios is printed and kept (ratio_to_step_floor_range, `repeats`). Every
+# repeat's digest must match.
 # A row counts only when the runtime exited 0 and its trace digest equals the
 # reference's, the fault run exited 0 and reported the kill, and neither run
 # left shared-memory files (/dev/shm/fpf<uid>_RUNID.*) behind; anything else is
@@ -67,6 +73,7 @@ set -euo pipefail
 
 ROBOTS="8,64,256,1024,2048"
 TICKS=300
+REPEATS=3
 OUT="out/stress/stress.json"
 TIMEOUT_S=""
 DEADLINE_MS=""
@@ -83,6 +90,7 @@ while [[ $# -gt 0 ]]; do
         --robots) ROBOTS="$2"; ROBOTS_GIVEN=1; shift 2 ;;
         --transport) TRANSPORT="$2"; shift 2 ;;
         --ticks) TICKS="$2"; shift 2 ;;
+        --repeats) REPEATS="$2"; shift 2 ;;
         --out) OUT="$2"; shift 2 ;;
         --timeout-s) TIMEOUT_S="$2"; shift 2 ;;
         --work) WORK="$2"; shift 2 ;;
@@ -130,7 +138,7 @@ mkdir -p "$(dirname "$OUT")" "$WORK"
 export STRESS_ROBOTS="$ROBOTS" STRESS_TICKS="$TICKS" STRESS_OUT="$OUT" \
     STRESS_TIMEOUT_S="$TIMEOUT_S" STRESS_DEADLINE_MS="$DEADLINE_MS" STRESS_WORK="$WORK" STRESS_ROOT="$ROOT" \
     STRESS_FAULT="$FAULT" STRESS_EVENTS="$EVENTS" STRESS_PLOT="$PLOT" STRESS_TRANSPORT="$TRANSPORT" \
-    STRESS_PROFILE="$PROFILE"
+    STRESS_PROFILE="$PROFILE" STRESS_REPEATS="$REPEATS"
 exec python3 - <<'PY'
 import json
 import os
@@ -152,6 +160,12 @@ robot_bin = os.path.join(robot_dir, "robot-agent")
 floor = os.path.join(robot_dir, "wakeup-floor")
 gen = os.path.join(root, "scenarios", "stress", "gen.py")
 ticks = int(os.environ["STRESS_TICKS"])
+try:
+    repeats = int(os.environ["STRESS_REPEATS"])
+except ValueError:
+    sys.exit("stress.sh: --repeats takes a positive integer")
+if repeats < 1:
+    sys.exit("stress.sh: --repeats takes a positive integer")
 out_path = os.environ["STRESS_OUT"]
 work = os.environ["STRESS_WORK"]
 timeout_override = os.environ.get("STRESS_TIMEOUT_S") or None
@@ -269,11 +283,27 @@ def shm_files(rid):
     return glob.glob(f"/dev/shm/fpf{os.geteuid()}_{rid}.*")
 
 
+def cache_sizes():
+    """cpu0's caches from sysfs, e.g. "L1d 32K, L1i 32K, L2 4096K, L3 491520K"."""
+    import glob
+    out = []
+    for d in sorted(glob.glob("/sys/devices/system/cpu/cpu0/cache/index*")):
+        try:
+            level = open(f"{d}/level").read().strip()
+            kind = open(f"{d}/type").read().strip()
+            size = open(f"{d}/size").read().strip()
+        except OSError:
+            continue
+        tag = {"Data": "d", "Instruction": "i"}.get(kind, "")
+        out.append(f"L{level}{tag} {size}")
+    return ", ".join(out) or None
+
+
 def machine_info():
     """The machine the figures were measured on (Linux /proc, uname)."""
     info = {"cpu_model": None, "nproc": None, "logical_cpus": None, "physical_cores": None,
             "kernel": platform.release(), "arch": platform.machine(),
-            "mem_total_kib": None, "loadavg_at_start": None}
+            "mem_total_kib": None, "loadavg_at_start": None, "caches": cache_sizes()}
     try:
         info["nproc"] = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
@@ -533,6 +563,67 @@ def ratio(a, b):
     return a / b if (a is not None and b) else None
 
 
+def runtime_outcome(code, o, e, leftovers, shm_left, reasons, what="runtime"):
+    """The JSON of a runtime run that exited 0 and ran every tick, else
+    None; what went wrong is added to `reasons`."""
+    if leftovers:
+        reasons.append(f"{leftovers} robot-agent processes outlived the {what} (killed)")
+    if shm_left and code == 0:
+        reasons.append(f"the {what} left {shm_left} files in /dev/shm (removed)")
+    if code != 0:
+        reasons.append(what + " " + ("timed out" if code is None else f"exited {code}") + f": {e}")
+        return None
+    m = json.loads(o)
+    if m.get("ticks") != ticks:
+        reasons.append(f"{what} ran {m.get('ticks')} ticks, not {ticks}")
+    fails = len(m.get("runtime", {}).get("failures") or [])
+    if fails:
+        reasons.append(f"{what}: {fails} robots failed mid-run")
+    return m
+
+
+def step_floor(n, scen, timeout, reasons):
+    """The step floor's ticks/s on `scen` (None if it failed)."""
+    code, o, e = run_cmd([floor, "--robots", str(n), "--ticks", str(ticks), "--json",
+                          "--variant", "futex-step", "--scenario", scen], timeout)
+    if code != 0:
+        reasons.append("step floor " + ("timed out" if code is None else f"exited {code}") + f": {e}")
+        return None
+    return json.loads(o)["floor_ticks_per_second"].get("futex_step")
+
+
+def repeat(n, scen, d, timeout, r, reasons):
+    """Repeat `r` (from 1): the step floor, then the runtime, unsampled."""
+    log(f"N={n}: repeat {r + 1} of {repeats}: step floor, then the runtime")
+    out = {"step_floor": step_floor(n, scen, timeout, reasons), "runtime": None, "digest": None}
+    rid = f"st{n}r{r}-{os.getpid() % 100000}"
+    code, o, e, _, _, _, leftovers, shm_left = run_runtime(
+        n, scen, d, rid, timeout, tag=f"run_r{r}", extra=["--no-plots"], sample=False)
+    m = runtime_outcome(code, o, e, leftovers, shm_left, reasons, what=f"runtime repeat {r + 1}")
+    if m is not None:
+        f = runtime_figures(m)
+        out["runtime"], out["digest"] = f["ticks_per_second"], f["digest"]
+    return out
+
+
+def summarise_repeats(row):
+    """Medians over the repeats into the row's headline figures; each
+    repeat's ratio to its own step floor, and their range."""
+    reps = row["repeats"]
+    for rp in reps:
+        rp["ratio_to_step_floor"] = ratio(rp["runtime"], rp["step_floor"])
+    def med(key):
+        vals = [rp[key] for rp in reps if rp[key] is not None]
+        return (statistics.median(vals), min(vals), max(vals)) if vals else (None, None, None)
+    row["ticks_per_second"], lo, hi = med("runtime")
+    row["ticks_per_second_range"] = [lo, hi] if lo is not None else None
+    row["floor_ticks_per_second"]["futex_step"], lo, hi = med("step_floor")
+    row["step_floor_ticks_per_second_range"] = [lo, hi] if lo is not None else None
+    r_med, lo, hi = med("ratio_to_step_floor")
+    row["ratio_to_step_floor_range"] = [lo, hi] if lo is not None else None
+    return r_med
+
+
 machine = machine_info()
 log("machine: " + ", ".join(f"{k}={v}" for k, v in machine.items()))
 rows = []
@@ -559,6 +650,8 @@ for n in ns:
            "digest_match": None, "digest": None, "reference_digest": None,
            "notify_shortfalls": None, "runtime_failures": None, "wall_s": None,
            "shm_leftovers": None, "zenoh": None, "zenoh_tick_over_iceoryx2_tick": None,
+           "repeats": None, "ticks_per_second_range": None,
+           "step_floor_ticks_per_second_range": None, "ratio_to_step_floor_range": None,
            "robot_profile": profile, "machine": machine}
     reasons = []
     scen = os.path.join(d, f"stress_{n}.toml")
@@ -601,27 +694,22 @@ for n in ns:
     else:
         reasons.append("reference " + ("timed out" if code is None else f"exited {code}") + f": {e}")
 
-    # 3. The multi-process runtime.
+    # 3. The multi-process runtime, then (--repeats) the step floor and the
+    # runtime again, alternating, so that each repeat's ratio pairs runs
+    # taken a few seconds apart on a VM whose speed drifts.
     rid = f"st{n}-{os.getpid() % 100000}"
     log(f"N={n}: multi-process runtime (run id {rid}, timeout {timeout:.0f} s)")
     code, o, e, samples, sampled, wall, leftovers, shm_left = run_runtime(n, scen, d, rid, timeout)
     row["wall_s"] = wall
     row["shm_leftovers"] = shm_left
-    if leftovers:
-        reasons.append(f"{leftovers} robot-agent processes outlived the run (killed)")
-    if shm_left and code == 0:
-        reasons.append(f"the run left {shm_left} files in /dev/shm (removed)")
-    if code == 0:
-        m = json.loads(o)
+    m = runtime_outcome(code, o, e, leftovers, shm_left, reasons)
+    if m is not None:
         row.update(runtime_figures(m))
         row["wake"] = m.get("runtime", {}).get("wake")
         row["runtime_failures"] = len(m.get("runtime", {}).get("failures") or [])
-        if m.get("ticks") != ticks:
-            reasons.append(f"runtime ran {m.get('ticks')} ticks, not {ticks}")
-        if row["runtime_failures"]:
-            reasons.append(f"{row['runtime_failures']} robots failed mid-run")
-    else:
-        reasons.append("runtime " + ("timed out" if code is None else f"exited {code}") + f": {e}")
+    first = {"step_floor": row["floor_ticks_per_second"]["futex_step"],
+             "runtime": row["ticks_per_second"], "digest": row["digest"]}
+    row["repeats"] = [first] + [repeat(n, scen, d, timeout, r, reasons) for r in range(1, repeats)]
     if samples:
         full = [s for s in samples if s[0] >= n] or samples
         robots_seen, pss, fds, rfds = full[-1]
@@ -673,14 +761,18 @@ for n in ns:
     else:
         reasons += fault_run(n, d, timeout, row)
     if row["digest"] is not None and row["reference_digest"] is not None:
-        row["digest_match"] = row["digest"] == row["reference_digest"]
+        digests = [rp["digest"] for rp in row["repeats"] if rp["digest"] is not None]
+        row["digest_match"] = all(dg == row["reference_digest"] for dg in digests)
         if not row["digest_match"]:
             reasons.append("trace digest differs from the reference's")
+    step_ratio = summarise_repeats(row)
     tps = row["ticks_per_second"]
     row["ratio_to_reference"] = ratio(tps, row["reference_ticks_per_second"])
     row["multi_tick_over_reference_tick"] = ratio(row["reference_ticks_per_second"], tps)
-    for v in ("pipe", "futex", "futex_step"):
+    for v in ("pipe", "futex"):
         row["ratio_to_floor"][v] = ratio(tps, row["floor_ticks_per_second"][v])
+    # The median of the repeats' paired ratios.
+    row["ratio_to_floor"]["futex_step"] = step_ratio
     fts = row["floor_ticks_per_second"]
     row["step_floor_over_futex_floor"] = ratio(fts["futex_step"], fts["futex"])
     row["step_floor_tick_over_reference_tick"] = ratio(row["reference_ticks_per_second"], fts["futex_step"])
@@ -700,7 +792,11 @@ def fmt(v, spec):
     return "-" if v is None else format(v, spec)
 
 
-hdr = f"{'N':>5} {'status':>6} {'ticks/s':>9} {'events':>8} {'p50 us':>9} {'p99 us':>9} {'ref t/s':>9} {'pipe t/s':>9} {'futex t/s':>9} {'step t/s':>9} {'/ref':>6} {'/futex':>6} {'/step':>6} {'start s':>7} {'PSS med/max KiB':>16} {'fds':>6} {'r fds':>5} {'detect ms':>9} digest"
+def span(lohi):
+    return "-" if not lohi else f"{lohi[0]:.2f}-{lohi[1]:.2f}"
+
+
+hdr = f"{'N':>5} {'status':>6} {'ticks/s':>9} {'events':>8} {'p50 us':>9} {'p99 us':>9} {'ref t/s':>9} {'pipe t/s':>9} {'futex t/s':>9} {'step t/s':>9} {'/ref':>6} {'/futex':>6} {'/step':>6} {'/step range':>11} {'start s':>7} {'PSS med/max KiB':>16} {'fds':>6} {'r fds':>5} {'detect ms':>9} digest"
 print(hdr)
 for r in rows:
     lat = r["tick_latency_us"] or {}
@@ -713,14 +809,15 @@ for r in rows:
           f"{fmt(r['floor_ticks_per_second']['pipe'], '.1f'):>9} {fmt(r['floor_ticks_per_second']['futex'], '.1f'):>9} "
           f"{fmt(r['floor_ticks_per_second']['futex_step'], '.1f'):>9} "
           f"{fmt(r['ratio_to_reference'], '.2f'):>6} {fmt(r['ratio_to_floor']['futex'], '.2f'):>6} "
-          f"{fmt(r['ratio_to_floor']['futex_step'], '.2f'):>6} "
+          f"{fmt(r['ratio_to_floor']['futex_step'], '.2f'):>6} {span(r['ratio_to_step_floor_range']):>11} "
           f"{fmt(r['startup_s'], '.2f'):>7} {pss_s:>16} {fmt(r['coordinator_fds'], 'd'):>6} {fmt(r['robot_fds_max'], 'd'):>5} {fmt(r['detect_ms'], '.1f'):>9} {dm}")
     if r["status"] != "ok":
         print(f"      failed: {r['reason']}")
 print(f"wrote {out_path}")
 m = machine
 print(f"machine: {m['cpu_model']}, nproc {m['nproc']} ({m['physical_cores']} physical cores), "
-      f"Linux {m['kernel']}, {fmt(m['mem_total_kib'] and m['mem_total_kib'] / 1048576, '.1f')} GiB"
+      f"Linux {m['kernel']}, caches {m['caches'] or '-'}, "
+      f"{fmt(m['mem_total_kib'] and m['mem_total_kib'] / 1048576, '.1f')} GiB"
       f" (in every row's `machine`)")
 print(f"robots and step floor: the {profile} profile (target/{profile}/; each row's `robot_profile`)")
 zrows = [r for r in rows if r.get("zenoh")]

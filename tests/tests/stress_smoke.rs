@@ -19,6 +19,8 @@ fn stress_script_smoke_run_reports_matching_rows() {
                 "8,64",
                 "--ticks",
                 "200",
+                "--repeats",
+                "2",
                 "--no-build",
                 "--profile",
                 "release",
@@ -58,7 +60,19 @@ fn stress_script_smoke_run_reports_matching_rows() {
                 > 0.0,
             "{row:#}"
         );
-        assert!(row["ratio_to_floor"]["futex_step"].as_f64().unwrap() > 0.0);
+        let ratio = row["ratio_to_floor"]["futex_step"].as_f64().unwrap();
+        assert!(ratio > 0.0);
+        // Two repeats, each digest-checked, the ratio their median.
+        let reps = row["repeats"].as_array().expect("repeats");
+        assert_eq!(reps.len(), 2, "{row:#}");
+        for rp in reps {
+            assert_eq!(rp["digest"], row["reference_digest"], "{row:#}");
+            assert!(rp["ratio_to_step_floor"].as_f64().unwrap() > 0.0);
+        }
+        let range = &row["ratio_to_step_floor_range"];
+        let (lo, hi) = (range[0].as_f64().unwrap(), range[1].as_f64().unwrap());
+        assert!(lo <= ratio && ratio <= hi, "{row:#}");
+        assert!(row["machine"]["caches"].as_str().is_some(), "{row:#}");
         assert!(row["machine"]["nproc"].as_u64().unwrap() > 0, "{row:#}");
         assert_eq!(row["shm_leftovers"], 0, "{row:#}");
     }
@@ -66,6 +80,12 @@ fn stress_script_smoke_run_reports_matching_rows() {
         .iter()
         .find(|r| r["robots"] == 64)
         .expect("the N = 64 row");
+    // Robots hold their own ports only, not the coordinator's descriptors
+    // (when the sampler caught the run: at 200 ticks it can be over before
+    // every robot is seen; tests/runtime.rs checks this for certain).
+    if let Some(robot_fds) = row["robot_fds_max"].as_u64() {
+        assert!(robot_fds < 40, "{row:#}");
+    }
     let detect_ms = row["detect_ms"].as_f64();
     assert!(detect_ms.is_some_and(|d| d > 0.0), "detect_ms: {row:#}");
     let fault = &row["fault"];
