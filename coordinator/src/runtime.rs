@@ -284,16 +284,17 @@ impl RunOutcome {
 
 /// Refuses a run whose robots need more open files than the limit allows.
 fn check_fd_limit(cfg: &RunConfig) -> Result<(), Failure> {
-    // Measured: about 6.1 descriptors per robot with the futex wake-up,
-    // 8.1 with iceoryx2 events (N = 256 to 4096; docs/performance.md); a
-    // run past the limit would fail half-way through its start-up instead.
+    // Measured: 6 descriptors per robot with the futex wake-up (6170 at
+    // N = 1024, 12312 at N = 2048), 8 with iceoryx2 events, plus a few
+    // dozen of the coordinator's own (docs/performance.md); a run past the
+    // limit would fail half-way through its start-up instead.
     let per_robot = match cfg.wake {
-        Wake::Futex => 7,
-        Wake::Events => 9,
+        Wake::Futex => 6,
+        Wake::Events => 8,
     };
     let n = cfg.scenario.robots.count;
-    let needed = per_robot * n as u64 + 64;
-    let fd_limit = raise_fd_limit(needed);
+    let needed = per_robot * n as u64 + 256;
+    let fd_limit = raise_fd_limit();
     tracing::debug!(fd_limit, needed, "file descriptor limit");
     if fd_limit > 0 && fd_limit < needed {
         return Err(invalid(format!(
@@ -556,13 +557,12 @@ fn tick_loop<L: CoordinatorLink>(
     })
 }
 
-/// Raises the soft limit on open files to at least `needed`: to the hard
-/// limit, and past it where this process may raise the hard limit too
-/// (root, or `CAP_SYS_RESOURCE`; never past the kernel's `fs.nr_open`).
-/// Each robot costs the coordinator a few descriptors, and iceoryx2's
-/// `notify()` silently skips listeners it cannot reach. Returns the soft
-/// limit now in force (0 if it cannot be read).
-pub fn raise_fd_limit(needed: u64) -> u64 {
+/// Raises the soft limit on open files to the hard limit: each robot costs
+/// the coordinator a few descriptors, and iceoryx2's `notify()` silently
+/// skips listeners it cannot reach. The hard limit is the administrator's
+/// to set and is left alone. Returns the soft limit now in force (0 if it
+/// cannot be read).
+pub fn raise_fd_limit() -> u64 {
     let mut r = libc::rlimit {
         rlim_cur: 0,
         rlim_max: 0,
@@ -571,22 +571,6 @@ pub fn raise_fd_limit(needed: u64) -> u64 {
     unsafe {
         if libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) != 0 {
             return 0;
-        }
-        if r.rlim_max < needed {
-            let nr_open = std::fs::read_to_string("/proc/sys/fs/nr_open")
-                .ok()
-                .and_then(|s| s.trim().parse::<u64>().ok())
-                .unwrap_or(needed);
-            let want = needed.min(nr_open).max(r.rlim_max);
-            let raised = libc::rlimit {
-                rlim_cur: want,
-                rlim_max: want,
-            };
-            // Fails with EPERM for an unprivileged user: the hard limit
-            // then stays, and the caller names the fix.
-            if libc::setrlimit(libc::RLIMIT_NOFILE, &raised) == 0 {
-                return want;
-            }
         }
         if r.rlim_cur < r.rlim_max {
             r.rlim_cur = r.rlim_max;
