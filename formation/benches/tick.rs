@@ -3,7 +3,9 @@
 //! all-pairs (`all_pairs`) and with the 3 m robot-robot cut-off of the
 //! stress scenarios (`cutoff`: a grid in the reference, a pre-filtered scan
 //! in the robot's step), and the cut-off case again with the safety filter
-//! off (`cutoff_safety_off`), so one run prints the filter's cost.
+//! off (`cutoff_safety_off`), so one run prints the filter's cost; and a
+//! robot process's model build at start-up (`robot_model`), which every one
+//! of N processes pays once.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use formation::sim::Simulation;
@@ -94,5 +96,18 @@ fn bench(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, bench);
+/// A robot process's start-up model (`Scenario::compile_model`), which
+/// solves the formation's equilibrium radius for N members.
+fn bench_model(c: &mut Criterion) {
+    let mut g = c.benchmark_group("robot_model/cutoff");
+    for n in SIZES {
+        let sc = scenario(n, true, true);
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| black_box(sc.compile_model().expect("valid")))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench, bench_model);
 criterion_main!(benches);

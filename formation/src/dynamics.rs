@@ -423,13 +423,20 @@ impl Model {
         if n < 2 {
             return r0;
         }
+        // sin(pi j / n) does not depend on r: computed once, not in each of
+        // the ~100 evaluations below (each robot process solves this at
+        // start-up; with the sines inside, N = 1024 cost 4 ms per robot,
+        // 4 s of CPU per start-up, and grew as N^2). The same values in the
+        // same order, so the same bits.
+        let sines: Vec<f64> = (1..n)
+            .map(|j| libm::sin(std::f64::consts::PI * j as f64 / n as f64))
+            .collect();
         let net = |r: f64| {
             let mut f = self.fpf.radial_force(r);
-            for j in 1..n {
-                let half = std::f64::consts::PI * j as f64 / n as f64;
-                let d = 2.0 * r * libm::sin(half);
+            for &s in &sines {
+                let d = 2.0 * r * s;
                 if self.robot_repulsion.in_range(d) {
-                    f += self.robot_repulsion.magnitude(d) * libm::sin(half);
+                    f += self.robot_repulsion.magnitude(d) * s;
                 }
             }
             f
