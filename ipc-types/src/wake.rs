@@ -7,9 +7,12 @@
 //! datagram, so a tick at N robots costs N `sendto` calls in the coordinator
 //! and N `recvfrom` calls in the robots; the broadcast costs one syscall in
 //! the coordinator and none in a robot that is already waiting. Data still
-//! travels through iceoryx2 (the snapshot and the reports); only the
-//! *wake-ups* go through this page. The iceoryx2 event path stays available
-//! as the fallback (`coordinator run --wake events`).
+//! travels through iceoryx2 (the snapshot and the reports); the wake-ups go
+//! through this page, and so does the sequence lock of the snapshot, which
+//! the coordinator sends through iceoryx2 once and then rewrites in place
+//! (see *The snapshot in place* below). The iceoryx2 event path stays
+//! available as the fallback (`coordinator run --wake events`), with one
+//! iceoryx2 sample per tick.
 //!
 //! # The page
 //! `/dev/shm/fpf<uid>_<run>.wake` ([`wake_path`]): it starts with the run's
@@ -19,16 +22,33 @@
 //! and unlinks it at the end; a robot maps it after reading the announcement,
 //! and only if it is this user's file, not open to others, and not a link.
 //!
+//! # The snapshot in place
+//! With this page, the coordinator loans one snapshot sample from iceoryx2,
+//! sends it (the service keeps it as history for robots that subscribe
+//! later), and every tick rewrites that sample's header and slots where
+//! they are, between [`WakePage::snapshot_writing`] and
+//! [`WakePage::snapshot_written`]. Each robot receives that one sample once
+//! and keeps it for the run. After a wake-up it reads the snapshot in the
+//! sample, between [`WakePage::snapshot_generation`] and
+//! [`WakePage::snapshot_unchanged`]; a read that overlapped a rewrite is
+//! dropped, as if no snapshot had come. The coordinator rewrites only after
+//! every member reported or missed its deadline, so only a robot that is
+//! already late (or not yet admitted) can overlap one. This saves each
+//! robot iceoryx2's per-sample bookkeeping on every tick, about six
+//! structures in four shared segments, each a cache and TLB miss after a
+//! wake-up (docs/performance.md).
+//!
 //! # Protocol (per tick)
 //! 1. The coordinator calls [`WakePage::begin_tick`] with the member count:
 //!    the done counter goes to 0.
-//! 2. It publishes the snapshot through iceoryx2, then calls
+//! 2. It rewrites the snapshot in place (the first tick's goes out through
+//!    iceoryx2 as a sample), then calls
 //!    [`WakePage::broadcast`]: the tick sequence word is incremented
 //!    (release) and every waiter is woken with one syscall.
 //! 3. A robot blocked in [`WakePage::wait_tick`] returns once the sequence
 //!    differs from the value it last saw (a robot not yet waiting sees the
-//!    new value and does not block: no wake-up can be lost), receives the
-//!    snapshot, steps, sends its report through iceoryx2, and calls
+//!    new value and does not block: no wake-up can be lost), reads the
+//!    snapshot in its sample, steps, sends its report through iceoryx2, and calls
 //!    [`WakePage::report_done`]: its slot's report count is incremented,
 //!    then the done counter, and the robot that brings the done counter to
 //!    the expected count wakes the coordinator.
@@ -52,7 +72,7 @@ use std::sync::atomic::{AtomicPtr, AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 
 /// The first 8 bytes of a wake page: `FPFWAKE` and the layout version.
-pub const WAKE_MAGIC: u64 = u64::from_le_bytes(*b"FPFWAKE1");
+pub const WAKE_MAGIC: u64 = u64::from_le_bytes(*b"FPFWAKE2");
 
 /// How the coordinator wakes the robots for a tick (announced in
 /// [`crate::AnnounceHeader::wake`]).
@@ -100,6 +120,9 @@ struct Header {
     done: Line,
     /// How many reports the coordinator expects this tick.
     expect: Line,
+    /// The snapshot's write generation: odd while the coordinator rewrites
+    /// the snapshot in place, even once it is whole (a sequence lock).
+    snap: Line,
 }
 
 /// Why a wake page could not be created or opened.
@@ -325,6 +348,41 @@ impl WakePage {
         futex_wake(&h.seq.0, i32::MAX).max(0) as u32
     }
 
+    /// Coordinator: the in-place snapshot is about to be rewritten. Every
+    /// read begun before [`WakePage::snapshot_written`] and checked with
+    /// [`WakePage::snapshot_unchanged`] is then refused.
+    pub fn snapshot_writing(&self) {
+        let g = &self.header().snap.0;
+        g.store(g.load(Ordering::Relaxed) | 1, Ordering::Relaxed);
+        // The odd generation is visible before any of the writes after it.
+        std::sync::atomic::fence(Ordering::Release);
+    }
+
+    /// Coordinator: the in-place snapshot is whole again.
+    pub fn snapshot_written(&self) {
+        let g = &self.header().snap.0;
+        g.store(
+            (g.load(Ordering::Relaxed) | 1).wrapping_add(1),
+            Ordering::Release,
+        );
+    }
+
+    /// Robot: the snapshot's generation before a read, or `None` while the
+    /// coordinator is rewriting it.
+    pub fn snapshot_generation(&self) -> Option<u32> {
+        let g = self.header().snap.0.load(Ordering::Acquire);
+        (g & 1 == 0).then_some(g)
+    }
+
+    /// Robot: whether the snapshot read since
+    /// [`WakePage::snapshot_generation`] returned `g` saw no rewrite, so
+    /// that what was read is one whole snapshot.
+    pub fn snapshot_unchanged(&self, g: u32) -> bool {
+        // The reads before this fence happen before the load after it.
+        std::sync::atomic::fence(Ordering::Acquire);
+        self.header().snap.0.load(Ordering::Relaxed) == g
+    }
+
     /// The current tick sequence value.
     pub fn seq(&self) -> u32 {
         self.header().seq.0.load(Ordering::Acquire)
@@ -531,6 +589,31 @@ mod tests {
         drop(p);
         assert!(!wake_path(&r).exists(), "the coordinator unlinks");
         assert!(matches!(WakePage::open(&r), Err(WakeError::Io { .. })));
+    }
+
+    /// A read that overlaps a rewrite of the snapshot is refused; one that
+    /// does not is accepted, however many rewrites came before it.
+    #[test]
+    fn the_snapshot_lock_refuses_a_read_that_overlaps_a_rewrite() {
+        let r = run("s");
+        let coord = WakePage::create(&r, 2).expect("create");
+        let robot = WakePage::open(&r).expect("open");
+        let g = robot.snapshot_generation().expect("whole at first");
+        assert!(robot.snapshot_unchanged(g));
+        coord.snapshot_writing();
+        assert_eq!(robot.snapshot_generation(), None, "being rewritten");
+        assert!(!robot.snapshot_unchanged(g), "began before the rewrite");
+        coord.snapshot_written();
+        assert!(!robot.snapshot_unchanged(g), "a rewrite came in between");
+        let g2 = robot.snapshot_generation().expect("whole again");
+        assert_ne!(g, g2);
+        assert!(robot.snapshot_unchanged(g2));
+        for _ in 0..3 {
+            coord.snapshot_writing();
+            coord.snapshot_written();
+        }
+        let g3 = robot.snapshot_generation().expect("whole");
+        assert!(robot.snapshot_unchanged(g3) && !robot.snapshot_unchanged(g2));
     }
 
     /// The last report of the robots still expected wakes the coordinator

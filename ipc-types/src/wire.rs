@@ -15,7 +15,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the wire protocol defined in this module. Bump on any layout or semantic change.
 /// Every header/report carries it in its `protocol_version` field.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// How many points of the virtual agent's trail (the route points it has
 /// passed, newest last) a snapshot carries; equals `formation::agent::TRAIL_LEN`
@@ -148,7 +148,7 @@ impl From<ReportKind> for u32 {
 /// 80 `va_vel`, 96 `deadline_ms`, 100 `ordered`, 104 `trail`, 232 `trail_len`,
 /// 236 `check`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v3::SnapshotHeader")]
+#[type_name("fpf::v4::SnapshotHeader")]
 #[repr(C)]
 pub struct SnapshotHeader {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -229,7 +229,7 @@ impl SnapshotHeader {
 /// 4 `status`, 8 `incarnation`, 16 `pos`, 32 `vel`, 48 `order`, 52 `order_cell`,
 /// 60 `follow`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v3::RobotSlot")]
+#[type_name("fpf::v4::RobotSlot")]
 #[repr(C)]
 pub struct RobotSlot {
     /// Robot id (equals the slot index).
@@ -279,7 +279,7 @@ impl RobotSlot {
 /// 8 `robot`, 12 `pid`, 16 `tick`, 24 `incarnation`, 32 `scenario_hash`, 64 `pos`, 80 `vel`,
 /// 96 `flags`, 100 `_reserved`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v3::Report")]
+#[type_name("fpf::v4::Report")]
 #[repr(C)]
 pub struct Report {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -336,7 +336,7 @@ impl Report {
 /// Layout (56 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4
 /// `coordinator_pid`, 8 `wake`, 12 `_reserved`, 16 `scenario_hash`, 48 `len`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v3::AnnounceHeader")]
+#[type_name("fpf::v4::AnnounceHeader")]
 #[repr(C)]
 pub struct AnnounceHeader {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -414,17 +414,17 @@ mod tests {
         unsafe {
             assert_eq!(
                 <SnapshotHeader as ZeroCopySend>::type_name(),
-                "fpf::v3::SnapshotHeader"
+                "fpf::v4::SnapshotHeader"
             );
             assert!(<SnapshotHeader as ZeroCopySend>::type_name().starts_with(&v));
             assert_eq!(
                 <RobotSlot as ZeroCopySend>::type_name(),
-                "fpf::v3::RobotSlot"
+                "fpf::v4::RobotSlot"
             );
-            assert_eq!(<Report as ZeroCopySend>::type_name(), "fpf::v3::Report");
+            assert_eq!(<Report as ZeroCopySend>::type_name(), "fpf::v4::Report");
             assert_eq!(
                 <AnnounceHeader as ZeroCopySend>::type_name(),
-                "fpf::v3::AnnounceHeader"
+                "fpf::v4::AnnounceHeader"
             );
         }
     }

@@ -41,6 +41,9 @@ const PINNED: &[(u32, &[Pinned])] = &[
     (2, &[HEADER_V2, SLOT_V2, REPORT_V2, ANNOUNCE_V2]),
     // 3: the header's last word is the checksum `check` (was `_reserved`).
     (3, &[HEADER_V3, SLOT_V2, REPORT_V2, ANNOUNCE_V2]),
+    // 4: the same layouts; with the futex page the snapshot is one sample
+    // rewritten in place under the page's sequence lock (ipc-types/src/wake.rs).
+    (4, &[HEADER_V3, SLOT_V2, REPORT_V2, ANNOUNCE_V2]),
 ];
 
 const HEADER_V2: Pinned = Pinned {

@@ -3,7 +3,10 @@
 //! Services of one run (names in [`ipc_types::names`]):
 //! - `fpf/announce`: publish-subscribe with history 1, the scenario in
 //!   canonical JSON behind an [`AnnounceHeader`];
-//! - `fpf/snapshot`: publish-subscribe, one sample per tick, read in place;
+//! - `fpf/snapshot`: publish-subscribe, read in place; with the futex page
+//!   one sample, sent at the first tick and rewritten in place at every
+//!   later one under the page's sequence lock, kept as history for robots
+//!   that subscribe later; with events, one sample per tick;
 //! - `fpf/tick` and `fpf/done`: events (the fallback wake-up, and hellos);
 //! - `fpf/report/<id>`: one blackboard per robot, whose entries robot
 //!   processes overwrite with every report;
@@ -154,7 +157,46 @@ pub struct Iceoryx2Coordinator {
     done_seen: u32,
     /// Per robot slot: the page's report count last read.
     reports_seen: Vec<u64>,
+    /// The one snapshot sample rewritten every tick (`WakeMode::Futex`),
+    /// once it is sent.
+    in_place: Option<InPlace>,
     _node: Node<ipc::Service>,
+}
+
+/// Where the snapshot sample sent at the first tick lies in this process:
+/// the coordinator rewrites it in place every later tick, under the wake
+/// page's sequence lock (`ipc_types::wake`, *The snapshot in place*).
+struct InPlace {
+    header: *mut SnapshotHeader,
+    slots: *mut RobotSlot,
+    len: usize,
+}
+
+impl InPlace {
+    /// Rewrites the sample with `snap`, between the lock's two steps.
+    fn rewrite(&self, wake: &WakePage, snap: &SnapshotOut<'_>) -> Result<(), E> {
+        if snap.robots.len() != self.len {
+            return Err(E::Ipc {
+                what: "rewrite the snapshot",
+                detail: format!("{} slots, the sample has {}", snap.robots.len(), self.len),
+            });
+        }
+        wake.snapshot_writing();
+        // SAFETY: the pointers are the header and the `len` slots of a
+        // sample this process loaned and sent; its chunk is never reclaimed
+        // (the service's history holds it and nothing is sent after it),
+        // and the publisher's segment stays mapped while `snap_pub`, a
+        // field of the same struct, lives. Robots only read it, and drop
+        // what they read while the generation is odd or moved.
+        unsafe {
+            *self.header = snap.header();
+            for i in 0..self.len {
+                *self.slots.add(i) = snap.slot(i);
+            }
+        }
+        wake.snapshot_written();
+        Ok(())
+    }
 }
 
 /// What [`Iceoryx2Coordinator::prepare`] found of earlier runs of this id.
@@ -204,7 +246,10 @@ impl Iceoryx2Coordinator {
             .map_err(E::ipc("create coordinator node"))?;
         // Slack for robots that rejoin while their dead incarnation is not yet cleaned up.
         let nodes = 2 * capacity + 4;
-        let snap_pub = open_snapshot(&node, nodes, capacity)?;
+        // With the futex page the one snapshot sample stays in the
+        // service's history, for robots that subscribe after it was sent.
+        let history = usize::from(wake == WakeMode::Futex);
+        let snap_pub = open_snapshot(&node, nodes, capacity, history)?;
         let (tick, done) = open_events(&node, nodes, capacity)?;
         let reports = (0..capacity as u32)
             .map(|id| ReportEntry::open(&node, id))
@@ -221,6 +266,7 @@ impl Iceoryx2Coordinator {
             wake: wake_page,
             done_seen: 0,
             reports_seen: vec![0; capacity],
+            in_place: None,
             _node: node,
         })
     }
@@ -248,6 +294,7 @@ fn open_snapshot(
     node: &Node<ipc::Service>,
     nodes: usize,
     capacity: usize,
+    history: usize,
 ) -> Result<Publisher<ipc::Service, [RobotSlot], SnapshotHeader>, E> {
     node.service_builder(&snapshot_service())
         .publish_subscribe::<[RobotSlot]>()
@@ -255,7 +302,7 @@ fn open_snapshot(
         .max_publishers(1)
         .max_subscribers(nodes)
         .max_nodes(nodes)
-        .history_size(0)
+        .history_size(history)
         .subscriber_max_buffer_size(1)
         .enable_safe_overflow(true)
         .create()
@@ -359,9 +406,13 @@ fn announce(
 
 impl CoordinatorLink for Iceoryx2Coordinator {
     fn refresh(&mut self) {
-        // History (the announcement) reaches a new subscriber only when
-        // the publisher updates its connections.
+        // History (the announcement, and the snapshot sample rewritten in
+        // place) reaches a new subscriber only when the publisher updates
+        // its connections.
         let _ = self.announce.update_connections();
+        if self.in_place.is_some() {
+            let _ = self.snap_pub.update_connections();
+        }
     }
 
     fn prepare_ticks(&mut self) {
@@ -379,14 +430,25 @@ impl CoordinatorLink for Iceoryx2Coordinator {
     }
 
     fn publish(&mut self, snap: &SnapshotOut<'_>) -> Result<(), E> {
+        if let (Some(w), Some(p)) = (&self.wake, &self.in_place) {
+            return p.rewrite(w, snap);
+        }
         let sample = self
             .snap_pub
             .loan_slice_uninit(snap.robots.len())
             .map_err(E::ipc("loan snapshot"))?;
         let mut sample = sample;
         *sample.user_header_mut() = snap.header();
-        let sample = sample.write_from_fn(|i| snap.slot(i));
+        let mut sample = sample.write_from_fn(|i| snap.slot(i));
+        let place = InPlace {
+            header: sample.user_header_mut(),
+            slots: sample.payload_mut().as_mut_ptr(),
+            len: snap.robots.len(),
+        };
         sample.send().map_err(E::ipc("send snapshot"))?;
+        if self.wake.is_some() {
+            self.in_place = Some(place);
+        }
         Ok(())
     }
 

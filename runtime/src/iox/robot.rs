@@ -10,6 +10,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::writer::{EntryHandleMut, EntryHandleMutError, Writer, WriterCreateError};
 use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use ipc_types::common::process_alive;
 use ipc_types::wake::{WakeMode, WakePage, Woken};
@@ -180,6 +181,8 @@ impl RobotNode {
             entry,
             _writer: writer,
             node: self,
+            held: None,
+            read_seq: seen_seq,
         })
     }
 
@@ -294,6 +297,12 @@ pub struct Iceoryx2Robot {
     entry: EntryHandleMut<ipc::Service, u32, Report>,
     _writer: Writer<ipc::Service, u32>,
     node: RobotNode,
+    /// With the futex page: the one snapshot sample, received once and
+    /// read in place at every tick (`ipc_types::wake`, *The snapshot in
+    /// place*).
+    held: Option<Sample<ipc::Service, [RobotSlot], SnapshotHeader>>,
+    /// The tick sequence value of the last in-place read.
+    read_seq: u32,
 }
 
 impl RobotLink for Iceoryx2Robot {
@@ -337,6 +346,34 @@ impl RobotLink for Iceoryx2Robot {
 
     #[inline]
     fn latest<R>(&mut self, f: impl FnOnce(WireSnapshot<'_>) -> R) -> Result<Option<R>, E> {
+        if let TickSource::Futex(w) = &self.ticks {
+            if self.held.is_none() {
+                // Until the coordinator's one sample has arrived (at the
+                // first tick, or from the history for a robot that joins
+                // later), look for it at every call.
+                self.held = self
+                    .snap_sub
+                    .receive()
+                    .map_err(E::ipc("receive snapshot"))?;
+            } else if self.read_seq == self.seen_seq {
+                // No broadcast since the last read: no new snapshot.
+                return Ok(None);
+            }
+            let Some(sample) = &self.held else {
+                return Ok(None);
+            };
+            self.read_seq = self.seen_seq;
+            let Some(g) = w.snapshot_generation() else {
+                return Ok(None);
+            };
+            let r = f(WireSnapshot {
+                header: sample.user_header(),
+                slots: sample.payload(),
+            });
+            // A read that overlapped a rewrite (this robot is late) is
+            // dropped: what it saw may mix two snapshots.
+            return Ok(w.snapshot_unchanged(g).then_some(r));
+        }
         // The subscriber's buffer holds one sample (safe overflow keeps
         // the newest), so one receive gets the latest snapshot.
         let Some(sample) = self
