@@ -16,8 +16,8 @@ mod design;
 mod draw;
 mod figures;
 mod mcap_log;
+mod messages;
 mod moments;
-mod proto;
 mod run;
 mod sweep;
 

@@ -3,242 +3,41 @@
 //! Every channel is protobuf-encoded: Foxglove's well-known schemas
 //! (`foxglove.PoseInFrame`, `foxglove.PointCloud`, `foxglove.SceneUpdate`,
 //! `foxglove.Log`) and `formation.TickMetrics` for the per-tick metrics,
-//! each schema a compiled FileDescriptorSet (`plots/proto/`). Foxglove
+//! each schema a compiled FileDescriptorSet. The messages, their encoding
+//! and their schemas are the Foxglove SDK's (`crate::messages`); they are
+//! written with the `mcap` crate rather than the SDK's `McapWriter`, which
+//! stamps its own log times and library metadata, writes to a path or a
+//! seekable file of its own, and registers channels in a process-wide
+//! context: here every time is tick · dt, the file is an `AtomicFile`
+//! renamed into place, and the metadata record `run` is the run's. Foxglove
 //! decodes any protobuf channel from its schema; Rerun turns the Foxglove
 //! protobuf schemas into its own archetypes (poses, points, text logs) and
 //! decodes other protobuf messages by reflection. (Rerun does not decode
 //! JSON channels: it keeps them as raw bytes.)
 
-use crate::proto::{self, color, pose, timestamp, vector3, Msg};
+use crate::messages::{
+    cloud_msg, encode, log_msg, log_time, obstacles_msg, outline_points, pose_msg, route_msg,
+    Level, TickMetrics,
+};
 use crate::run::Run;
 use crate::PlotError;
-use formation::obstacle::Obstacle;
 use formation::output::AtomicFile;
+use foxglove::messages::{PointCloud, PoseInFrame, SceneUpdate};
+use foxglove::Encode;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{WriteOptions, Writer};
 use std::collections::BTreeMap;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-/// The frame every pose, point and scene entity is in.
-pub const FRAME: &str = "world";
-
-/// Spacing (m) of the points that trace obstacle outlines on
-/// `/points/obstacles`.
-const OUTLINE_STEP: f64 = 0.02;
-
-/// Nanoseconds of simulated time at `tick`.
-pub(crate) fn log_time(tick: u64, dt: f64) -> u64 {
-    let ns = (tick as f64 * dt * 1e9).round();
-    if ns.is_finite() && ns > 0.0 {
-        ns as u64
-    } else {
-        0
-    }
-}
-
-fn heading(vx: f64, vy: f64) -> f64 {
-    if vx == 0.0 && vy == 0.0 {
-        0.0
-    } else {
-        vy.atan2(vx)
-    }
-}
-
-/// `foxglove.PoseInFrame`, heading from the velocity.
-fn pose_msg(ns: u64, x: f64, y: f64, vx: f64, vy: f64) -> Vec<u8> {
-    Msg::new()
-        .msg(1, &timestamp(ns))
-        .string(2, FRAME)
-        .msg(3, &pose(x, y, heading(vx, vy)))
-        .into_bytes()
-}
-
-/// `foxglove.PackedElementField.NumericType.FLOAT64`.
-const FLOAT64: u64 = 8;
-
-/// `foxglove.PointCloud` of `points` (x, y, z as float64, z = 0).
-fn cloud_msg(ns: u64, points: &[[f64; 2]]) -> Vec<u8> {
-    let mut m = Msg::new()
-        .msg(1, &timestamp(ns))
-        .string(2, FRAME)
-        .msg(3, &pose(0.0, 0.0, 0.0))
-        .fixed32(4, 24);
-    for (k, name) in ["x", "y", "z"].into_iter().enumerate() {
-        let field = Msg::new()
-            .string(1, name)
-            .fixed32(2, 8 * k as u32)
-            .uint(3, FLOAT64);
-        m = m.msg(5, &field);
-    }
-    let mut data = Vec::with_capacity(24 * points.len());
-    for p in points {
-        for v in [p[0], p[1], 0.0] {
-            data.extend_from_slice(&v.to_le_bytes());
-        }
-    }
-    m.bytes(6, &data).into_bytes()
-}
-
-/// Points every [`OUTLINE_STEP`] along the segment `a`-`b` (without `b`).
-fn sample(a: &[f64; 2], b: &[f64; 2], out: &mut Vec<[f64; 2]>) {
-    let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
-    let n = (len / OUTLINE_STEP).ceil().clamp(1.0, 1e6) as usize;
-    for i in 0..n {
-        let s = i as f64 / n as f64;
-        out.push([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1])]);
-    }
-}
-
-/// The outlines of `obstacles` as points.
-fn outline_points(obstacles: &[Obstacle]) -> Vec<[f64; 2]> {
-    let mut out = Vec::new();
-    for o in obstacles.iter().flat_map(Obstacle::primitives) {
-        match &o {
-            // Not among the primitives: sampled as its two polygons.
-            Obstacle::Passage { .. } => {}
-            Obstacle::Polygon { vertices } => {
-                for (k, a) in vertices.iter().enumerate() {
-                    sample(a, &vertices[(k + 1) % vertices.len()], &mut out);
-                }
-            }
-            Obstacle::Segment { a, b } => {
-                sample(a, b, &mut out);
-                out.push(*b);
-            }
-            Obstacle::Point { at } => out.push(*at),
-        }
-    }
-    out
-}
-
-/// `foxglove.SceneUpdate`: line loops (polygons), lines (segments) and
-/// spheres (points), grey.
-fn obstacles_msg(obstacles: &[Obstacle], ns: u64) -> Vec<u8> {
-    let grey = color(0.45, 0.45, 0.45, 1.0);
-    let identity = pose(0.0, 0.0, 0.0);
-    let pt = |p: &[f64; 2]| vector3(p[0], p[1], 0.0);
-    let mut update = Msg::new();
-    for (k, o) in obstacles.iter().enumerate() {
-        let mut entity = Msg::new()
-            .msg(1, &timestamp(ns))
-            .string(2, FRAME)
-            .string(3, &format!("obstacle/{k}"))
-            .msg(4, &timestamp(0))
-            .uint(5, 0);
-        let line_loop = |vertices: &[[f64; 2]]| {
-            // LinePrimitive: type LINE_LOOP = 1.
-            let mut line = Msg::new()
-                .uint(1, 1)
-                .msg(2, &identity)
-                .double(3, 0.03)
-                .uint(4, 0);
-            for v in vertices {
-                line = line.msg(5, &pt(v));
-            }
-            line.msg(6, &grey)
-        };
-        match o {
-            Obstacle::Polygon { vertices } => entity = entity.msg(11, &line_loop(vertices)),
-            Obstacle::Passage { .. } => {
-                for block in o.blocks().unwrap_or_default() {
-                    entity = entity.msg(11, &line_loop(&block));
-                }
-            }
-            Obstacle::Segment { a, b } => {
-                // LINE_STRIP = 0.
-                let line = Msg::new()
-                    .uint(1, 0)
-                    .msg(2, &identity)
-                    .double(3, 0.05)
-                    .uint(4, 0)
-                    .msg(5, &pt(a))
-                    .msg(5, &pt(b))
-                    .msg(6, &grey);
-                entity = entity.msg(11, &line);
-            }
-            Obstacle::Point { at } => {
-                let sphere = Msg::new()
-                    .msg(1, &pose(at[0], at[1], 0.0))
-                    .msg(2, &vector3(0.1, 0.1, 0.1))
-                    .msg(3, &grey);
-                entity = entity.msg(9, &sphere);
-            }
-        }
-        update = update.msg(2, &entity);
-    }
-    update.into_bytes()
-}
-
-/// `foxglove.Log.Level.WARNING`.
-const WARNING: u64 = 3;
-/// `foxglove.Log.Level.ERROR`.
-const ERROR: u64 = 4;
-
-/// The id of the route's entity on `/route` (stable: each message replaces it).
-pub(crate) const ROUTE_ENTITY: &str = "route";
-
-/// `foxglove.SceneUpdate` with the route entity: a teal line strip
-/// through `waypoints` (z = 0) and a small sphere at each gate.
-fn route_msg(ns: u64, waypoints: &[[f64; 2]], gates: &[[f64; 2]]) -> Vec<u8> {
-    let teal = color(0.0, 0.5, 0.5, 1.0);
-    let mut line = Msg::new()
-        .uint(1, 0) // LINE_STRIP
-        .msg(2, &pose(0.0, 0.0, 0.0))
-        .double(3, 0.03)
-        .uint(4, 0);
-    for w in waypoints {
-        line = line.msg(5, &vector3(w[0], w[1], 0.0));
-    }
-    let line = line.msg(6, &teal);
-    let mut entity = Msg::new()
-        .msg(1, &timestamp(ns))
-        .string(2, FRAME)
-        .string(3, ROUTE_ENTITY)
-        .msg(4, &timestamp(0))
-        .uint(5, 0);
-    for g in gates {
-        let sphere = Msg::new()
-            .msg(1, &pose(g[0], g[1], 0.0))
-            .msg(2, &vector3(0.08, 0.08, 0.08))
-            .msg(3, &teal);
-        entity = entity.msg(9, &sphere);
-    }
-    if waypoints.len() >= 2 {
-        entity = entity.msg(11, &line);
-    }
-    Msg::new().msg(2, &entity).into_bytes()
-}
-
-/// `foxglove.Log` at level `level`.
-fn log_msg(ns: u64, level: u64, message: &str, name: &str, file: &str) -> Vec<u8> {
-    Msg::new()
-        .msg(1, &timestamp(ns))
-        .uint(2, level)
-        .string(3, message)
-        .string(4, name)
-        .string(5, file)
-        .fixed32(6, 0)
-        .into_bytes()
-}
-
-/// `formation.TickMetrics`; a non-finite metric is left out (absent).
+/// `formation.TickMetrics` of a `ticks.csv` row.
 fn metrics_msg(ns: u64, row: &crate::run::TickRow) -> Vec<u8> {
-    let mut m = Msg::new()
-        .msg(1, &timestamp(ns))
-        .uint(2, row.tick)
-        .double(3, row.t)
-        .uint(4, row.members);
-    for (field, v) in [
-        (5, row.min_robot_distance),
-        (6, row.min_obstacle_clearance),
-        (7, row.deviation),
-    ] {
-        if v.is_finite() {
-            m = m.double(field, v);
-        }
-    }
-    m.into_bytes()
+    let m = [
+        row.min_robot_distance,
+        row.min_obstacle_clearance,
+        row.deviation,
+    ];
+    encode(&TickMetrics::new(row.tick, row.t, ns, row.members, m))
 }
 
 struct Log {
@@ -255,8 +54,13 @@ impl Log {
         }
     }
 
-    fn schema(&mut self, name: &str, descriptor_set: &[u8]) -> Result<u16, PlotError> {
-        let r = self.w.add_schema(name, "protobuf", descriptor_set);
+    /// The schema of the SDK's (or this project's) message type `T`.
+    fn schema<T: Encode>(&mut self) -> Result<u16, PlotError> {
+        let s = T::get_schema().ok_or_else(|| PlotError::Invalid {
+            name: "schema",
+            message: "a message type without a schema".to_owned(),
+        })?;
+        let r = self.w.add_schema(&s.name, &s.encoding, &s.data);
         r.map_err(self.err())
     }
 
@@ -319,12 +123,13 @@ pub fn write_mcap(out_dir: &Path) -> Result<PathBuf, PlotError> {
     let dt = run.dt;
     let first_ns = log_time(run.ticks[0], dt);
     let obstacles = &run.model.obstacles;
-    log.write(ch.obstacles, first_ns, &obstacles_msg(obstacles, first_ns))?;
     log.write(
-        ch.obstacle_pts,
+        ch.obstacles,
         first_ns,
-        &cloud_msg(first_ns, &outline_points(obstacles)),
+        &encode(&obstacles_msg(obstacles, first_ns)),
     )?;
+    let outline = cloud_msg(first_ns, &outline_points(obstacles));
+    log.write(ch.obstacle_pts, first_ns, &encode(&outline))?;
     let mut rows = run.rows.iter().peekable();
     let mut present: Vec<[f64; 2]> = Vec::with_capacity(run.slots());
     for (k, &tick) in run.ticks.iter().enumerate() {
@@ -419,11 +224,11 @@ struct Channels {
 
 impl Channels {
     fn open(log: &mut Log, run: &Run) -> Result<Channels, PlotError> {
-        let pose_s = log.schema("foxglove.PoseInFrame", proto::POSE_IN_FRAME)?;
-        let cloud_s = log.schema("foxglove.PointCloud", proto::POINT_CLOUD)?;
-        let scene_s = log.schema("foxglove.SceneUpdate", proto::SCENE_UPDATE)?;
-        let log_s = log.schema("foxglove.Log", proto::LOG)?;
-        let metrics_s = log.schema("formation.TickMetrics", proto::TICK_METRICS)?;
+        let pose_s = log.schema::<PoseInFrame>()?;
+        let cloud_s = log.schema::<PointCloud>()?;
+        let scene_s = log.schema::<SceneUpdate>()?;
+        let log_s = log.schema::<foxglove::messages::Log>()?;
+        let metrics_s = log.schema::<TickMetrics>()?;
         let va = log.channel(pose_s, "/virtual_agent/pose")?;
         let robots = (0..run.slots())
             .map(|r| log.channel(pose_s, &format!("/robot/{r}/pose")))
@@ -488,24 +293,19 @@ fn write_poses(
 ) -> Result<(), PlotError> {
     let ns = log_time(run.ticks[k], run.dt);
     let va = run.va[k];
-    log.write(
-        ch.va,
-        ns,
-        &pose_msg(ns, va.pos.x, va.pos.y, va.vel.x, va.vel.y),
-    )?;
-    log.write(ch.va_pts, ns, &cloud_msg(ns, &[[va.pos.x, va.pos.y]]))?;
+    let pose = pose_msg(ns, va.pos.x, va.pos.y, va.vel.x, va.vel.y);
+    log.write(ch.va, ns, &encode(&pose))?;
+    let cloud = cloud_msg(ns, &[[va.pos.x, va.pos.y]]);
+    log.write(ch.va_pts, ns, &encode(&cloud))?;
     present.clear();
     for (r, s) in run.robots[k].iter().enumerate() {
         if let Some(s) = s {
-            log.write(
-                ch.robots[r],
-                ns,
-                &pose_msg(ns, s.pos.x, s.pos.y, s.vel.x, s.vel.y),
-            )?;
+            let pose = pose_msg(ns, s.pos.x, s.pos.y, s.vel.x, s.vel.y);
+            log.write(ch.robots[r], ns, &encode(&pose))?;
             present.push([s.pos.x, s.pos.y]);
         }
     }
-    log.write(ch.robots_pts, ns, &cloud_msg(ns, present))
+    log.write(ch.robots_pts, ns, &encode(&cloud_msg(ns, present)))
 }
 
 /// The route at log time 0 (written now), then the routes in force after
@@ -522,7 +322,7 @@ fn route_messages(
     let xy =
         |v: &[nalgebra::Vector2<f64>]| -> Vec<[f64; 2]> { v.iter().map(|w| [w.x, w.y]).collect() };
     let gates = xy(&route.gate_points().collect::<Vec<_>>());
-    log.write(ch, 0, &route_msg(0, &xy(&route.waypoints), &gates))?;
+    log.write(ch, 0, &encode(&route_msg(0, &xy(&route.waypoints), &gates)))?;
     let mut replans: Vec<_> = route.replans.iter().collect();
     replans.sort_by_key(|r| r.tick);
     let mut routes = Vec::new();
@@ -535,7 +335,7 @@ fn route_messages(
         } else {
             &[]
         };
-        routes.push((r.tick, route_msg(ns, &xy(active), g)));
+        routes.push((r.tick, encode(&route_msg(ns, &xy(active), g))));
     }
     Ok(routes)
 }
@@ -552,19 +352,32 @@ fn event_messages(run: &Run) -> Vec<(u64, Vec<u8>)> {
             d.robot, d.tick, d.pos.x, d.pos.y
         );
         let name = format!("robot/{}", d.robot);
-        events.push((d.tick, log_msg(ns, ERROR, &text, &name, "trace.csv")));
+        events.push((
+            d.tick,
+            encode(&log_msg(ns, Level::Error, &text, &name, "trace.csv")),
+        ));
     }
     for (robot, tick, entry) in run.reported_failures() {
         let ns = log_time(tick, dt);
         let text = format!("failure of robot {robot} detected at tick {tick}: {entry}");
         let name = format!("robot/{robot}");
-        events.push((tick, log_msg(ns, ERROR, &text, &name, "metrics.json")));
+        events.push((
+            tick,
+            encode(&log_msg(ns, Level::Error, &text, &name, "metrics.json")),
+        ));
     }
     if let Some(route) = &run.route {
         for r in &route.replans {
             let ns = log_time(r.tick, dt);
             let text = format!("replanned at tick {}: {}", r.tick, r.reason);
-            let msg = log_msg(ns, WARNING, &text, "virtual_agent/route", "metrics.json");
+            let msg = log_msg(
+                ns,
+                Level::Warning,
+                &text,
+                "virtual_agent/route",
+                "metrics.json",
+            );
+            let msg = encode(&msg);
             events.push((r.tick, msg));
         }
     }
@@ -573,7 +386,7 @@ fn event_messages(run: &Run) -> Vec<(u64, Vec<u8>)> {
         let text = stall_text(stall);
         events.push((
             stall.tick,
-            log_msg(ns, ERROR, &text, "stall", "metrics.json"),
+            encode(&log_msg(ns, Level::Error, &text, "stall", "metrics.json")),
         ));
     }
     events.sort_by_key(|e| e.0);
@@ -606,26 +419,4 @@ fn stall_text(stall: &crate::run::Stall) -> String {
             robots.join(", ")
         }
     )
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn outlines_are_sampled_densely() {
-        let square = Obstacle::Polygon {
-            vertices: vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]],
-        };
-        let pts = outline_points(&[square, Obstacle::Point { at: [5.0, 5.0] }]);
-        assert_eq!(pts.len(), 4 * 50 + 1);
-        assert_eq!(pts[0], [0.0, 0.0]);
-        assert_eq!(pts[50], [1.0, 0.0]);
-        assert_eq!(*pts.last().unwrap(), [5.0, 5.0]);
-        let seg = Obstacle::Segment {
-            a: [0.0, 0.0],
-            b: [0.0, 0.1],
-        };
-        assert_eq!(outline_points(&[seg]).len(), 6);
-    }
 }

@@ -407,6 +407,12 @@ fn double(b: &[u8], field: u32) -> Option<f64> {
     }
 }
 
+/// A proto3 `double` without presence: absent reads as 0 (encoders such
+/// as prost leave fields equal to their default out).
+fn dbl(b: &[u8], field: u32) -> f64 {
+    double(b, field).unwrap_or(0.0)
+}
+
 fn string(b: &[u8], field: u32) -> String {
     String::from_utf8(sub(b, field).to_vec()).expect("UTF-8 string")
 }
@@ -629,10 +635,10 @@ fn mcap_round_trip() {
             let pose = sub(b, 3);
             let (p, q) = (sub(pose, 1), sub(pose, 2));
             let s = states[&(n, id)];
-            assert_eq!(double(p, 1), Some(s[0]), "{topic} x at tick {n}");
-            assert_eq!(double(p, 2), Some(s[1]), "{topic} y at tick {n}");
-            assert_eq!(double(p, 3), Some(0.0));
-            let (qz, qw) = (double(q, 3).unwrap(), double(q, 4).unwrap());
+            assert_eq!(dbl(p, 1), s[0], "{topic} x at tick {n}");
+            assert_eq!(dbl(p, 2), s[1], "{topic} y at tick {n}");
+            assert_eq!(dbl(p, 3), 0.0);
+            let (qz, qw) = (dbl(q, 3), dbl(q, 4));
             assert!((qz * qz + qw * qw - 1.0).abs() < 1e-12, "unit quaternion");
             if s[2] != 0.0 || s[3] != 0.0 {
                 let yaw = 2.0 * qz.atan2(qw);
@@ -642,7 +648,7 @@ fn mcap_round_trip() {
         match topic.as_str() {
             "/metrics" => {
                 assert_eq!(uint(b, 2), n, "tick");
-                assert!((double(b, 3).unwrap() - n as f64 * 0.01).abs() < 1e-9);
+                assert!((dbl(b, 3) - n as f64 * 0.01).abs() < 1e-9);
                 assert_eq!(uint(b, 4), 5, "members");
                 for f in 5..=7 {
                     assert!(double(b, f).unwrap().is_finite());
@@ -1141,7 +1147,7 @@ fn mcap_route_replans_and_stall() {
             .into_iter()
             .map(|w| {
                 let Wire::Len(p) = w else { panic!() };
-                [double(p, 1).unwrap(), double(p, 2).unwrap()]
+                [dbl(p, 1), dbl(p, 2)]
             })
             .collect();
         points.push((pts, all(e, 9).len()));
