@@ -132,6 +132,9 @@ pub struct SimulateArgs {
     /// seen, as `coordinator run --restart ID@TICK` does (repeatable).
     #[arg(long = "restart", value_name = "ID@TICK")]
     pub restart: Vec<formation::faults::Kill>,
+    /// `--live`, `--live-wait-client`.
+    #[command(flatten)]
+    pub live: crate::live_args::LiveArgs,
 }
 
 /// `coordinator validate`: every problem (exit 2), else a summary with
@@ -299,6 +302,7 @@ fn simulate(a: SimulateArgs) -> Result<i32, Failure> {
     let scenario = load_scenario(&a.scenario)?;
     let stop = crate::signals::install();
     let opts = a.output.options(!a.no_trace);
+    let mut live = a.live.start(&scenario)?;
     let mut progress = Progress::new(a.quiet || a.json, scenario.max_ticks);
     let m = sim::simulate_with_faults(
         &scenario,
@@ -308,8 +312,11 @@ fn simulate(a: SimulateArgs) -> Result<i32, Failure> {
         },
         &a.out,
         opts,
-        &mut |tick, summary| {
-            progress.update(tick, summary.members, summary.deviation);
+        &mut |v| {
+            progress.update(v.tick, v.summary.members, v.summary.deviation);
+            if let Some(l) = live.as_mut() {
+                l.tick(v.tick, v.snapshot, v.summary, v.replans);
+            }
             !stop.requested()
         },
     )
@@ -317,6 +324,9 @@ fn simulate(a: SimulateArgs) -> Result<i32, Failure> {
         SimulateError::Invalid(_) => Failure::new(exit::INVALID_INPUT, e),
         SimulateError::Output(e) => crate::output_args::output_failure(e),
     })?;
+    if let Some(l) = live {
+        l.finish(&m.stop_reason);
+    }
     if a.json {
         println!("{}", serde_json::to_string(&m).unwrap_or_default());
     } else if !a.quiet {

@@ -9,13 +9,15 @@
 //! * [`admission`]: the checks every report passes (pure);
 //! * [`liveness`]: who of a tick's members is gone, and why;
 //! * [`supervisor`]: the robot processes a run spawned;
-//! * [`run_metrics`]: the runtime figures in `metrics.json`.
+//! * [`run_metrics`]: the runtime figures in `metrics.json`;
+//! * [`live_args`]: `--live`, the run served to Foxglove while it goes.
 //! * [`sweep`]: `coordinator sweep`, many reference runs over a grid of values.
 
 pub mod admission;
 pub mod cli;
 pub mod exit;
 pub mod failure;
+pub mod live_args;
 pub mod liveness;
 pub mod output_args;
 pub mod progress;

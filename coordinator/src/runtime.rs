@@ -21,6 +21,7 @@ use formation::{AgentState, Model, Scenario};
 use ipc_types::common::TransportKind;
 use ipc_types::wake::WakeMode;
 use ipc_types::RunId;
+use plots::live::Live;
 use runtime::iox::Iceoryx2Coordinator;
 use runtime::zn::ZenohCoordinator;
 use runtime::{Announcement, CoordinatorLink};
@@ -94,6 +95,9 @@ pub struct RunArgs {
     /// else (TLS, access control); the flags above are applied on top.
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
+    /// `--live`, `--live-wait-client`.
+    #[command(flatten)]
+    pub live: crate::live_args::LiveArgs,
 }
 
 /// How a run reaches its robots.
@@ -190,6 +194,8 @@ pub struct RunConfig {
     pub transport: Transport,
     /// No progress line.
     pub quiet: bool,
+    /// The live view (`--live`, `--live-wait-client`).
+    pub live: crate::live_args::LiveArgs,
 }
 
 fn invalid(e: impl std::fmt::Display) -> Failure {
@@ -236,6 +242,7 @@ impl RunArgs {
                 },
             },
             quiet: self.quiet || self.json,
+            live: self.live.clone(),
         })
     }
 
@@ -361,6 +368,8 @@ pub fn run(cfg: &RunConfig) -> Result<RunOutcome, Failure> {
         signals::watch_children();
     }
     check_fd_limit(cfg)?;
+    // Before the robots: a viewer waited for sees the run from its start.
+    let live = cfg.live.start(&cfg.scenario)?;
     if !cfg.quiet {
         eprintln!("run id: {}", cfg.run);
     }
@@ -368,11 +377,11 @@ pub fn run(cfg: &RunConfig) -> Result<RunOutcome, Failure> {
     match &cfg.transport {
         Transport::Iceoryx2 => {
             let link = open_iceoryx2(cfg)?;
-            run_over(cfg, link, &model, &init, dir, services_at)
+            run_over(cfg, link, &model, &init, dir, services_at, live)
         }
         Transport::Zenoh { listen, config } => {
             let link = open_zenoh(cfg, listen, config.as_deref())?;
-            run_over(cfg, link, &model, &init, dir, services_at)
+            run_over(cfg, link, &model, &init, dir, services_at, live)
         }
     }
 }
@@ -385,6 +394,7 @@ fn run_over<L: CoordinatorLink>(
     init: &formation::scenario::InitialState,
     mut dir: OutputDir,
     services_at: Instant,
+    mut live: Option<Live>,
 ) -> Result<RunOutcome, Failure> {
     let mut session = Session::new(cfg, link, model, &init.robots, signals::Stop);
     write_ready_file(cfg)?;
@@ -399,8 +409,12 @@ fn run_over<L: CoordinatorLink>(
         &mut rec,
         &mut dir,
         init.va,
+        live.as_mut(),
     )?;
     let wall = started.elapsed().as_secs_f64();
+    if let Some(l) = live {
+        l.finish(end.reason.as_str());
+    }
     let figures = std::mem::take(&mut session.figures);
     let codes = session.finish(end.tick, end.va);
     let mut metrics = rec
@@ -502,6 +516,7 @@ fn tick_loop<L: CoordinatorLink>(
     rec: &mut Recorder,
     dir: &mut OutputDir,
     mut va: AgentState,
+    mut live: Option<&mut Live>,
 ) -> Result<End, Failure> {
     let cfg = s.config();
     let mut progress = crate::progress::Progress::new(cfg.quiet, cfg.scenario.max_ticks);
@@ -529,9 +544,21 @@ fn tick_loop<L: CoordinatorLink>(
         // Recording overlaps the robots' computation.
         let summary = rec.record(model, tick, &s.snapshot(va));
         progress.update(tick, summary.members, summary.deviation);
+        if let Some(l) = live.as_deref_mut() {
+            l.tick(tick, &s.snapshot(va), &summary, planner.replans());
+        }
         let failures = s.figures.failures.len();
         if let Err(Interrupted) = s.collect(tick, va, t0, rec) {
             break StopReason::Interrupted;
+        }
+        if let Some(l) = live.as_deref() {
+            for f in &s.figures.failures[failures..] {
+                let text = format!(
+                    "robot {} failed in tick {}: {}",
+                    f.robot, f.detected_tick, f.cause
+                );
+                l.event(tick, plots::Level::Error, text);
+            }
         }
         // Every second, and at each member removed (a failure event).
         let event = s.figures.failures.len() != failures;

@@ -188,6 +188,11 @@ impl AgentPlanner {
         &self.follow
     }
 
+    /// Every replan so far, in order.
+    pub fn replans(&self) -> &[Replan] {
+        &self.metrics.replans
+    }
+
     /// What `metrics.json` reports of the route (`None` without one).
     pub fn metrics(&self) -> Option<RouteMetrics> {
         self.settings.enabled.then(|| self.metrics.clone())

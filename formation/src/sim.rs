@@ -219,20 +219,34 @@ pub fn simulate(
         &crate::faults::FaultPlan::default(),
         out,
         opts,
-        &mut |_, _| !interrupted(),
+        &mut |_| !interrupted(),
     )
+}
+
+/// What an observer of [`simulate_with_faults`] sees of a tick: read
+/// only, so an observer cannot change the run.
+pub struct TickView<'a> {
+    /// The tick.
+    pub tick: u64,
+    /// Its metrics.
+    pub summary: &'a crate::metrics::TickSummary,
+    /// Its states.
+    pub snapshot: &'a dyn Snapshot,
+    /// The route's replans so far.
+    pub replans: &'a [crate::agent::Replan],
 }
 
 /// [`simulate`] with a fault schedule replayed exactly as the multi-process
 /// runtime applies it (see [`crate::faults::FaultPlan`]): the reference of a
-/// fault run. `on_tick` sees every tick's summary (for progress displays)
-/// and ends the run early by returning `false`.
+/// fault run. `on_tick` sees every tick (for progress displays and the
+/// live view), the last one too, and ends the run early by returning
+/// `false`.
 pub fn simulate_with_faults(
     scenario: &Scenario,
     plan: &crate::faults::FaultPlan,
     out: &Path,
     opts: OutputOptions,
-    on_tick: &mut dyn FnMut(u64, &crate::metrics::TickSummary) -> bool,
+    on_tick: &mut dyn FnMut(&TickView<'_>) -> bool,
 ) -> Result<Metrics, SimulateError> {
     let mut sim = Simulation::new(scenario).map_err(SimulateError::Invalid)?;
     plan.validate(scenario.robots.count, scenario.max_ticks)
@@ -252,6 +266,13 @@ pub fn simulate_with_faults(
             let _ = sim.roster.rejoin(id);
         }
         let summary = rec.record(&sim.model, sim.tick, &sim.snapshot());
+        let view = TickView {
+            tick: sim.tick,
+            summary: &summary,
+            snapshot: &sim.snapshot(),
+            replans: sim.planner.replans(),
+        };
+        let go_on = on_tick(&view);
         if let Some(r) = stop_reason(&sim.model, scenario, plan, sim.tick, &sim.snapshot()) {
             break r;
         }
@@ -259,7 +280,7 @@ pub fn simulate_with_faults(
             stall = Some(s);
             break StopReason::Stalled;
         }
-        if !on_tick(sim.tick, &summary) {
+        if !go_on {
             break StopReason::Interrupted;
         }
         let tick = sim.tick;

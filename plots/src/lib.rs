@@ -6,7 +6,8 @@
 //! (the paper's Fig. F02); [`sweep_plots`] draws a sweep's success maps;
 //! [`write_mcap`] writes `OUT_DIR/run.mcap` for
 //! Foxglove and Rerun (protobuf messages with Foxglove's well-known
-//! schemas, see [`write_mcap`]).
+//! schemas, see [`write_mcap`]); [`live`] serves a run while it goes
+//! over the Foxglove WebSocket protocol, with the same messages.
 //!
 //! Text is drawn with a font compiled into the library (DejaVu Sans, see
 //! `assets/LICENSE-DejaVu.txt`) through `ab_glyph`, so PNG and GIF output
@@ -15,6 +16,7 @@
 mod design;
 mod draw;
 mod figures;
+pub mod live;
 mod mcap_log;
 mod messages;
 mod moments;
@@ -24,6 +26,7 @@ mod sweep;
 pub use design::design_map_plot;
 pub use formation::design_map::Range;
 pub use mcap_log::write_mcap;
+pub use messages::Level;
 pub use moments::{five_moments, BASELINE_FRACTION, RISE_FRACTION};
 pub use sweep::sweep_plots;
 
