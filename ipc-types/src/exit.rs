@@ -63,7 +63,7 @@ pub const TABLE: &[ExitCode] = &[
     },
     ExitCode {
         code: 2,
-        coordinator: "invalid input: bad CLI value, malformed/invalid/unreadable scenario, infeasible design-map point, more robots than the descriptor limit allows, outputs estimated above `--max-output-gb` (message names the field)",
+        coordinator: "invalid input: bad CLI value, malformed/invalid/unreadable scenario, infeasible design-map point, more robots than the descriptor limit allows, outputs estimated above `--max-output-gb`, a `--live` address that is malformed or cannot be listened on (message names the field)",
         robot: "invalid input: bad argument, id outside the scenario, bad `--scenario` file",
     },
     ExitCode {
@@ -73,7 +73,7 @@ pub const TABLE: &[ExitCode] = &[
     },
     ExitCode {
         code: 4,
-        coordinator: "not every robot joined in time (names the missing ids), or a spawned robot exited before joining",
+        coordinator: "not every robot joined in time (names the missing ids), a spawned robot exited before joining, or no live viewer subscribed within `--live-wait-client`",
         robot: "no coordinator announced the run within `--join-timeout-s`",
     },
     ExitCode {
@@ -163,13 +163,15 @@ pub mod coordinator {
         INTERNAL = 1;
         /// Invalid input: a bad command-line value, a malformed, invalid or
         /// unreadable scenario, more robots than the descriptor limit
-        /// allows, or outputs estimated above `--max-output-gb`. The
+        /// allows, outputs estimated above `--max-output-gb`, or a `--live`
+        /// address that is malformed or cannot be listened on. The
         /// message on stderr names the field.
         INVALID_INPUT = 2;
         /// The output directory cannot be created or written, is not empty
         /// (without `--force`), or holds files no run writes.
         OUTPUT = 3;
-        /// Not every robot joined within the join timeout.
+        /// Not every robot joined within the join timeout, or no live
+        /// viewer subscribed within `--live-wait-client`.
         JOIN_TIMEOUT = 4;
         /// Shared-memory (iceoryx2) failure, the run id is in use by a live run,
         /// or a file under the run's names is another user's.

@@ -26,7 +26,7 @@ mod sweep;
 pub use design::design_map_plot;
 pub use formation::design_map::Range;
 pub use mcap_log::write_mcap;
-pub use messages::Level;
+pub use messages::{Level, TickMetrics};
 pub use moments::{five_moments, BASELINE_FRACTION, RISE_FRACTION};
 pub use sweep::sweep_plots;
 

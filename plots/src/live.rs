@@ -202,6 +202,9 @@ impl ServerListener for Listener {
 /// A running live view. Dropping it without [`Live::finish`] stops the
 /// server at once.
 pub struct Live {
+    /// The SDK's context of the channels: the server holds it weakly and
+    /// advertises nothing once it is gone.
+    _ctx: Arc<Context>,
     shared: Arc<Shared>,
     addr: SocketAddr,
     publisher: Option<JoinHandle<()>>,
@@ -258,6 +261,7 @@ impl Live {
         };
         tracing::info!("live view on ws://{bound} (Foxglove: Open connection)");
         Ok(Live {
+            _ctx: ctx,
             shared,
             addr: bound,
             publisher: Some(publisher),
