@@ -5,7 +5,7 @@
 use crate::exit;
 use crate::failure::Failure;
 use formation::Scenario;
-use plots::live::{Live, LiveError, Scene};
+use plots::live::{Live, LiveError, RoutePoints, Scene};
 use std::net::SocketAddr;
 use std::time::Duration;
 
@@ -82,7 +82,10 @@ fn scene(scenario: &Scenario) -> Scene {
                 .iter()
                 .filter_map(|&k| r.waypoints.get(k).copied())
                 .collect();
-            (xy(&r.waypoints), xy(&gates))
+            RoutePoints {
+                waypoints: xy(&r.waypoints),
+                gates: xy(&gates),
+            }
         }),
     }
 }

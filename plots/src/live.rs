@@ -88,8 +88,17 @@ pub struct Scene {
     pub dt: f64,
     /// The obstacles.
     pub obstacles: Vec<Obstacle>,
-    /// The first route's waypoints and its gates' points (none without a route).
-    pub route: Option<(Vec<[f64; 2]>, Vec<[f64; 2]>)>,
+    /// The first route (none without one).
+    pub route: Option<RoutePoints>,
+}
+
+/// A route as drawn: its waypoints and its gates' points.
+#[derive(Debug, Clone, Default)]
+pub struct RoutePoints {
+    /// The waypoints, start to goal.
+    pub waypoints: Vec<[f64; 2]>,
+    /// The gates (narrow passages on a leg).
+    pub gates: Vec<[f64; 2]>,
 }
 
 /// The channels of the live view.
@@ -222,7 +231,7 @@ impl Live {
     /// Serves `scene` on `addr` (port 0: any free port, see [`Live::addr`]).
     pub fn start(addr: SocketAddr, scene: &Scene) -> Result<Live, LiveError> {
         let ctx = Context::new();
-        let route = scene.route.as_ref().map(|(w, g)| route_msg(0, w, g));
+        let route = (scene.route.as_ref()).map(|r| route_msg(0, &r.waypoints, &r.gates));
         let shared = Arc::new(Shared {
             channels: Channels::new(&ctx),
             dt: scene.dt,

@@ -395,3 +395,99 @@ fn the_shipped_layout_shows_what_the_live_view_serves() {
     want.sort();
     assert_eq!(ids, want);
 }
+
+/// How a run of [`live_cost`] is watched.
+#[derive(Debug, Clone, Copy)]
+enum Watch {
+    Off,
+    Unwatched,
+    Client,
+}
+
+/// The ticks/s of one run of `args` (a `coordinator` command line whose
+/// output directory is appended) watched as `w`.
+fn ticks_per_second(args: &[&str], w: Watch) -> f64 {
+    let out = temp_dir("live-cost");
+    let port = free_port();
+    let live = format!("127.0.0.1:{port}");
+    let mut cmd = Command::new(bin("coordinator"));
+    cmd.args(args)
+        .arg("--out")
+        .arg(out.path())
+        .args(["--quiet", "--no-plots"]);
+    match w {
+        Watch::Off => {}
+        Watch::Unwatched => {
+            cmd.args(["--live", &live]);
+        }
+        Watch::Client => {
+            cmd.args(["--live", &live, "--live-wait-client", "60"]);
+        }
+    }
+    let ran = match w {
+        Watch::Client => {
+            let line = format!("{cmd:?}");
+            let child = start(&mut cmd);
+            let mut ws = connect(port);
+            let (_, channels) = handshake(&mut ws, &TOPICS);
+            let got = subscribe_and_read(&mut ws, &channels, &TOPICS, 1);
+            assert!(got.contains_key("/points/robots"));
+            finish(child, line, Duration::from_secs(600))
+        }
+        _ => run(&mut cmd, Duration::from_secs(600)),
+    };
+    ran.expect_code(0);
+    metrics(out.path())["ticks_per_second"]
+        .as_f64()
+        .expect("ticks/s")
+}
+
+/// The cost of `--live`: ticks/s without it, with it and no client, and
+/// with a client subscribed to every topic, alternating, `LIVE_COST_ROUNDS`
+/// rounds (default 3). Run by hand, on an otherwise idle machine:
+/// `cargo test --release -p e2e-tests --test live -- --ignored --nocapture live_cost`.
+#[test]
+#[ignore]
+fn live_cost() {
+    let rounds = std::env::var("LIVE_COST_ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3);
+    let np = scenario("narrow_passage.toml");
+    let np = np.to_str().unwrap();
+    let stress = scenario("stress/stress_1024.toml");
+    let stress = stress.to_str().unwrap();
+    let runs: [(&str, Vec<&str>); 3] = [
+        ("narrow passage, simulate", vec!["simulate", np]),
+        ("narrow passage, run --spawn", vec!["run", np, "--spawn"]),
+        (
+            "stress_1024, run --spawn --no-trace",
+            vec!["run", stress, "--spawn", "--no-trace"],
+        ),
+    ];
+    println!("| run | without --live | --live, no client | --live, a client |");
+    println!("|---|---|---|---|");
+    for (name, args) in runs {
+        let mut rates: [Vec<f64>; 3] = Default::default();
+        for _ in 0..rounds {
+            for (k, w) in [Watch::Off, Watch::Unwatched, Watch::Client]
+                .into_iter()
+                .enumerate()
+            {
+                rates[k].push(ticks_per_second(&args, w));
+            }
+        }
+        let cell = |r: &Vec<f64>| {
+            let mut s = r.clone();
+            s.sort_by(f64::total_cmp);
+            let list: Vec<String> = r.iter().map(|v| format!("{v:.0}")).collect();
+            format!("{:.0} ({})", s[s.len() / 2], list.join(", "))
+        };
+        println!(
+            "| {name} | {} | {} | {} |",
+            cell(&rates[0]),
+            cell(&rates[1]),
+            cell(&rates[2])
+        );
+    }
+}
