@@ -524,3 +524,59 @@ fn publish_frame(s: &Shared, f: &Frame) {
         ch.metrics.log(&m);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use formation::dynamics::AgentState;
+    use formation::dynamics::SliceSnapshot;
+
+    fn scene() -> Scene {
+        Scene {
+            name: "test".into(),
+            dt: 0.01,
+            obstacles: vec![Obstacle::Point { at: [1.0, 0.0] }],
+            route: None,
+        }
+    }
+
+    #[test]
+    fn unwatched_it_builds_nothing_and_stops_at_once() {
+        let any = SocketAddr::from(([127, 0, 0, 1], 0));
+        let mut live = Live::start(any, &scene()).expect("a free port");
+        assert_ne!(live.addr().port(), 0);
+        let robots = [Some(AgentState::default()), None];
+        let snap = SliceSnapshot {
+            va: AgentState::default(),
+            robots: &robots,
+        };
+        let sum = TickSummary {
+            members: 1,
+            min_robot_distance: f64::INFINITY,
+            min_obstacle_clearance: 1.0,
+            deviation: 0.0,
+        };
+        for tick in 0..1000 {
+            live.tick(tick, &snap, &sum, &[]);
+        }
+        let p = lock(&live.shared.pending);
+        assert!(
+            p.frame.is_none() && p.events.is_empty(),
+            "nothing handed over"
+        );
+        drop(p);
+        let t = Instant::now();
+        live.finish("done");
+        assert!(t.elapsed() < LINGER, "no linger without a subscriber");
+    }
+
+    #[test]
+    fn nobody_watching_is_a_timeout_and_a_taken_port_an_error() {
+        let any = SocketAddr::from(([127, 0, 0, 1], 0));
+        let live = Live::start(any, &scene()).expect("a free port");
+        let e = live.wait_for_viewer(Duration::from_millis(20));
+        assert!(matches!(e, Err(LiveError::NoViewer { .. })), "{e:?}");
+        let again = Live::start(live.addr(), &scene());
+        assert!(matches!(again, Err(LiveError::Bind { .. })));
+    }
+}
