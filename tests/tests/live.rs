@@ -491,3 +491,49 @@ fn live_cost() {
         );
     }
 }
+
+#[test]
+fn a_killed_robot_is_an_event_and_leaves_the_cloud() {
+    let s = long_scenario("narrow_passage.toml", 600);
+    let out = temp_dir("live-kill");
+    let port = free_port();
+    let id = run_id("livek");
+    let mut cmd = coordinator_run(&s, out.path(), id.as_str());
+    cmd.args(["--spawn", "--no-plots", "--force", "--kill", "2@100"])
+        .args(["--live", &format!("127.0.0.1:{port}")])
+        .args(["--live-wait-client", "60"]);
+    let (_, _, got, ran) = watch(&mut cmd, port);
+    ran.expect_code(0);
+    let events: Vec<(u64, i32, String)> = got["/events"]
+        .iter()
+        .map(|(t, b)| {
+            let l = Log::decode(&b[..]).unwrap();
+            (*t, l.level, l.message)
+        })
+        .collect();
+    let failed = events
+        .iter()
+        .find(|e| e.2.starts_with("robot 2 failed in tick 100"));
+    assert!(
+        failed.is_some_and(|e| e.1 == 4),
+        "an ERROR naming the failure: {events:?}"
+    );
+    let left = events
+        .iter()
+        .find(|e| e.2 == "robot 2 left the membership at tick 101");
+    assert!(left.is_some_and(|e| e.0 == 101), "{events:?}");
+    assert!(
+        events.last().unwrap().2.starts_with("run ended at tick"),
+        "{events:?}"
+    );
+    let states = trace(out.path());
+    for (tick, b) in &got["/points/robots"] {
+        let pts = points(&PointCloud::decode(&b[..]).unwrap());
+        let ids: Vec<i64> = (0..5)
+            .filter(|r| states.contains_key(&(*tick, *r)))
+            .collect();
+        let want: Vec<[f64; 2]> = ids.iter().map(|r| states[&(*tick, *r)]).collect();
+        assert_eq!(pts, want, "the members at tick {tick}");
+    }
+    assert_clean(&id);
+}
