@@ -39,10 +39,11 @@ pub fn parse_live_addr(s: &str) -> Result<SocketAddr, String> {
 
 /// The exit code of a live-view error: 2 for an address that cannot be
 /// served (the user's value), 4 for a viewer that did not come in time
-/// (like robots that did not join).
+/// (like robots that did not join), the signal's for an interrupted wait.
 pub fn live_failure(e: LiveError) -> Failure {
     let code = match e {
         LiveError::NoViewer { .. } => exit::JOIN_TIMEOUT,
+        LiveError::Interrupted => crate::signals::Stop.exit_code(),
         LiveError::Bind { .. } | LiveError::Thread(_) => exit::INVALID_INPUT,
     };
     Failure::new(code, e)
@@ -61,7 +62,9 @@ impl LiveArgs {
                 "waiting up to {secs} s for a Foxglove client on ws://{}",
                 live.addr()
             );
-            live.wait_for_viewer(Duration::from_secs_f64(secs))
+            // The handlers are installed here too: Ctrl-C ends the wait.
+            let stop = crate::signals::install();
+            live.wait_for_viewer(Duration::from_secs_f64(secs), &|| stop.requested())
                 .map_err(live_failure)?;
         }
         Ok(Some(live))

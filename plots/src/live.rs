@@ -69,6 +69,9 @@ pub enum LiveError {
     /// The server's thread could not be started.
     #[error("--live: cannot start the server's thread: {0}")]
     Thread(std::io::Error),
+    /// A signal ended the wait for a viewer.
+    #[error("interrupted while waiting for a Foxglove client (--live-wait-client)")]
+    Interrupted,
     /// No viewer subscribed in time.
     #[error("--live-wait-client: no Foxglove client subscribed to {ROBOTS_TOPIC} on ws://{addr} within {secs} s; connect one (Foxglove -> Open connection -> ws://{addr}) or drop --live-wait-client")]
     NoViewer {
@@ -289,22 +292,34 @@ impl Live {
         self.addr
     }
 
-    /// Waits until a client subscribes to [`ROBOTS_TOPIC`], at most `timeout`.
-    pub fn wait_for_viewer(&self, timeout: Duration) -> Result<(), LiveError> {
+    /// Waits until a client subscribes to [`ROBOTS_TOPIC`], at most
+    /// `timeout`, or until `stop()` (polled every 100 ms: a signal handler
+    /// cannot wake a condition variable) says to give up.
+    pub fn wait_for_viewer(
+        &self,
+        timeout: Duration,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<(), LiveError> {
         let s = &self.shared;
-        let guard = lock(&s.viewer);
-        let (came, _) = s
-            .viewer_came
-            .wait_timeout_while(guard, timeout, |came| !*came)
-            .unwrap_or_else(PoisonError::into_inner);
-        if *came {
-            Ok(())
-        } else {
-            Err(LiveError::NoViewer {
-                addr: self.addr,
-                secs: timeout.as_secs_f64(),
-            })
+        let end = Instant::now() + timeout;
+        let mut came = lock(&s.viewer);
+        while !*came {
+            let now = Instant::now();
+            if now >= end {
+                return Err(LiveError::NoViewer {
+                    addr: self.addr,
+                    secs: timeout.as_secs_f64(),
+                });
+            }
+            if stop() {
+                return Err(LiveError::Interrupted);
+            }
+            let slice = (end - now).min(Duration::from_millis(100));
+            came = (s.viewer_came.wait_timeout(came, slice))
+                .unwrap_or_else(PoisonError::into_inner)
+                .0;
         }
+        Ok(())
     }
 
     /// Whether some client subscribes to something.
@@ -574,8 +589,10 @@ mod tests {
     fn nobody_watching_is_a_timeout_and_a_taken_port_an_error() {
         let any = SocketAddr::from(([127, 0, 0, 1], 0));
         let live = Live::start(any, &scene()).expect("a free port");
-        let e = live.wait_for_viewer(Duration::from_millis(20));
+        let e = live.wait_for_viewer(Duration::from_millis(20), &|| false);
         assert!(matches!(e, Err(LiveError::NoViewer { .. })), "{e:?}");
+        let e = live.wait_for_viewer(Duration::from_secs(60), &|| true);
+        assert!(matches!(e, Err(LiveError::Interrupted)), "{e:?}");
         let again = Live::start(live.addr(), &scene());
         assert!(matches!(again, Err(LiveError::Bind { .. })));
     }

@@ -537,3 +537,28 @@ fn a_killed_robot_is_an_event_and_leaves_the_cloud() {
     }
     assert_clean(&id);
 }
+
+#[test]
+fn a_signal_ends_the_wait_for_a_viewer() {
+    let out = temp_dir("live-term");
+    let port = free_port();
+    let mut cmd = Command::new(bin("coordinator"));
+    cmd.arg("simulate")
+        .arg(scenario("narrow_passage.toml"))
+        .arg("--out")
+        .arg(out.path())
+        .args(["--no-plots", "--live", &format!("127.0.0.1:{port}")])
+        .args(["--live-wait-client", "600"]);
+    let line = format!("{cmd:?}");
+    let child = start(&mut cmd);
+    // The server is up (and waiting) once it accepts a connection.
+    let end = Instant::now() + Duration::from_secs(60);
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < end, "no live server on {port}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    signal(child.id(), libc::SIGTERM);
+    let r = finish(child, line, Duration::from_secs(20));
+    r.expect_code(143);
+    assert!(!out.join("metrics.json").exists(), "nothing run");
+}
