@@ -28,6 +28,11 @@ pub struct LiveArgs {
     #[arg(long, value_name = "SECS", requires = "live",
         value_parser = ipc_types::common::positive_seconds)]
     pub live_wait_client: Option<f64>,
+    /// With --live: play the run at X times real time (1: real time), so
+    /// that it can be watched; without it a run goes as fast as it can.
+    /// Only the wall clock changes, never the run.
+    #[arg(long, value_name = "X", requires = "live", value_parser = parse_speed)]
+    pub live_speed: Option<f64>,
 }
 
 /// Parses `--live`'s ADDR:PORT.
@@ -35,6 +40,16 @@ pub fn parse_live_addr(s: &str) -> Result<SocketAddr, String> {
     s.trim().parse().map_err(|_| {
         format!("`{s}` is not ADDR:PORT (for example {DEFAULT_LIVE}, or 0.0.0.0:8765 for every interface)")
     })
+}
+
+/// Parses `--live-speed`: a positive, finite factor.
+pub fn parse_speed(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!(
+            "`{s}` is not a positive factor of real time (1: real time, 10: ten times faster)"
+        )),
+    }
 }
 
 /// The exit code of a live-view error: 2 for an address that cannot be
@@ -56,7 +71,10 @@ impl LiveArgs {
         let Some(addr) = self.live else {
             return Ok(None);
         };
-        let live = Live::start(addr, &scene(scenario)).map_err(live_failure)?;
+        let mut live = Live::start(addr, &scene(scenario)).map_err(live_failure)?;
+        if let Some(x) = self.live_speed {
+            live.set_speed(x);
+        }
         if let Some(secs) = self.live_wait_client {
             eprintln!(
                 "waiting up to {secs} s for a Foxglove client on ws://{}",

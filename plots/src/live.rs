@@ -228,6 +228,8 @@ pub struct Live {
     replans: usize,
     last_tick: u64,
     started: bool,
+    /// Simulated seconds per wall-clock second, from the first tick.
+    pace: Option<(f64, Option<Instant>)>,
 }
 
 impl Live {
@@ -284,6 +286,7 @@ impl Live {
             replans: 0,
             last_tick: 0,
             started: false,
+            pace: None,
         })
     }
 
@@ -322,6 +325,32 @@ impl Live {
         Ok(())
     }
 
+    /// Plays the run at `speed` times real time from its first tick (a
+    /// run goes as fast as it can otherwise: the narrow passage's 90 s
+    /// pass in a fraction of a second). Only wall-clock waits: the states
+    /// are the same.
+    pub fn set_speed(&mut self, speed: f64) {
+        if speed.is_finite() && speed > 0.0 {
+            self.pace = Some((speed, None));
+        }
+    }
+
+    /// Sleeps until tick `tick` is due at the pace set, if any.
+    fn keep_pace(&mut self, tick: u64) {
+        let Some((speed, start)) = &mut self.pace else {
+            return;
+        };
+        let start = *start.get_or_insert_with(Instant::now);
+        let due = Duration::try_from_secs_f64(tick as f64 * self.shared.dt / *speed);
+        let now = Instant::now();
+        if let Some(wait) = due
+            .ok()
+            .and_then(|d| (start + d).checked_duration_since(now))
+        {
+            std::thread::sleep(wait);
+        }
+    }
+
     /// Whether some client subscribes to something.
     fn watched(&self) -> bool {
         self.shared.subscriptions.load(Ordering::Relaxed) > 0
@@ -330,6 +359,7 @@ impl Live {
     /// Tick `tick`'s snapshot and metrics; `replans` are the route's
     /// replans so far (`AgentPlanner::replans`). Cheap: see the module.
     pub fn tick(&mut self, tick: u64, snap: &dyn Snapshot, sum: &TickSummary, replans: &[Replan]) {
+        self.keep_pace(tick);
         self.last_tick = tick;
         if !self.watched() {
             // Unwatched ticks' changes are nobody's news.

@@ -562,3 +562,39 @@ fn a_signal_ends_the_wait_for_a_viewer() {
     r.expect_code(143);
     assert!(!out.join("metrics.json").exists(), "nothing run");
 }
+
+#[test]
+fn live_speed_paces_the_run_and_nothing_else() {
+    let s = long_scenario("narrow_passage.toml", 300);
+    let out = temp_dir("live-speed");
+    let port = free_port();
+    let mut cmd = Command::new(bin("coordinator"));
+    cmd.arg("simulate")
+        .arg(&s)
+        .arg("--out")
+        .arg(out.path())
+        .args(["--no-plots", "--live", &format!("127.0.0.1:{port}")])
+        .args(["--live-speed", "10"]);
+    let t = Instant::now();
+    run(&mut cmd, T).expect_code(0);
+    // 300 ticks of 10 ms at ten times real time: 0.3 s at least.
+    assert!(
+        t.elapsed() >= Duration::from_millis(290),
+        "{:?}",
+        t.elapsed()
+    );
+    let m = metrics(out.path());
+    assert!(m["wall_time_s"].as_f64().unwrap() >= 0.29, "{m}");
+    assert_eq!(m["trace_digest"].as_str().unwrap(), reference_digest(&s));
+    let r = run(
+        Command::new(bin("coordinator"))
+            .arg("simulate")
+            .arg(&s)
+            .arg("--out")
+            .arg(out.path())
+            .args(["--force", "--live", "--live-speed", "0"]),
+        T,
+    );
+    r.expect_code(2);
+    assert!(r.stderr.contains("--live-speed"), "{r}");
+}
