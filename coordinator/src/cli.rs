@@ -315,6 +315,7 @@ fn simulate(a: SimulateArgs) -> Result<i32, Failure> {
         &mut |v| {
             progress.update(v.tick, v.summary.members, v.summary.deviation);
             if let Some(l) = live.as_mut() {
+                l.keep_pace(v.tick + 1);
                 l.tick(v.tick, v.snapshot, v.summary, v.replans);
             }
             !stop.requested()

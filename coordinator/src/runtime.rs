@@ -540,6 +540,9 @@ fn tick_loop<L: CoordinatorLink>(
             rec.record(model, tick, &snap);
             break r;
         }
+        if let Some(l) = live.as_deref_mut() {
+            l.keep_pace(tick);
+        }
         let t0 = s.begin_tick(tick, va, planner, model)?;
         // Recording overlaps the robots' computation.
         let summary = rec.record(model, tick, &s.snapshot(va));

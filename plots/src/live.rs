@@ -335,8 +335,10 @@ impl Live {
         }
     }
 
-    /// Sleeps until tick `tick` is due at the pace set, if any.
-    fn keep_pace(&mut self, tick: u64) {
+    /// Sleeps until tick `tick` is due at the pace set, if any; called
+    /// before the tick begins (in `run`, before the robots are woken, so
+    /// the wait is neither tick latency nor a missed deadline).
+    pub fn keep_pace(&mut self, tick: u64) {
         let Some((speed, start)) = &mut self.pace else {
             return;
         };
@@ -359,7 +361,6 @@ impl Live {
     /// Tick `tick`'s snapshot and metrics; `replans` are the route's
     /// replans so far (`AgentPlanner::replans`). Cheap: see the module.
     pub fn tick(&mut self, tick: u64, snap: &dyn Snapshot, sum: &TickSummary, replans: &[Replan]) {
-        self.keep_pace(tick);
         self.last_tick = tick;
         if !self.watched() {
             // Unwatched ticks' changes are nobody's news.

@@ -597,4 +597,27 @@ fn live_speed_paces_the_run_and_nothing_else() {
     );
     r.expect_code(2);
     assert!(r.stderr.contains("--live-speed"), "{r}");
+    // Multi-process at real time: 100 ticks of 10 ms take 1 s, and the
+    // waits are between ticks, not in their latency.
+    let s = long_scenario("narrow_passage.toml", 100);
+    let out = temp_dir("live-speed-run");
+    let id = run_id("lspeed");
+    let mut cmd = coordinator_run(&s, out.path(), id.as_str());
+    cmd.args([
+        "--spawn",
+        "--no-plots",
+        "--live",
+        &format!("127.0.0.1:{port}"),
+    ])
+    .args(["--live-speed", "1"]);
+    run(&mut cmd, T).expect_code(0);
+    let m = metrics(out.path());
+    assert!(m["wall_time_s"].as_f64().unwrap() >= 0.99, "{m}");
+    let p50 = m["runtime"]["tick_latency_us"]["p50"].as_f64().unwrap();
+    assert!(
+        p50 < 5000.0,
+        "tick latency p50 {p50} us holds the pace's waits"
+    );
+    assert_eq!(m["trace_digest"].as_str().unwrap(), reference_digest(&s));
+    assert_clean(&id);
 }
