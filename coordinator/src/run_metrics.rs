@@ -147,6 +147,19 @@ mod tests {
     use std::time::Duration;
 
     #[test]
+    fn latency_percentiles_are_nearest_rank_over_every_sample() {
+        // 1..=1000 us, shuffled: p50 is the rank-500 sample, p99 the
+        // rank-990 one, max the largest.
+        let mut samples: Vec<f64> = (1..=1000).map(|k| ((k * 7919) % 1000 + 1) as f64).collect();
+        let l = Latency::of(&mut samples);
+        assert_eq!((l.p50, l.p99, l.max), (501.0, 990.0, 1000.0));
+        let one = Latency::of(&mut [42.0]);
+        assert_eq!((one.p50, one.p99, one.max), (42.0, 42.0, 42.0));
+        let none = Latency::of(&mut []);
+        assert_eq!((none.p50, none.p99, none.max), (0.0, 0.0, 0.0));
+    }
+
+    #[test]
     fn windowed_rate_is_the_median_over_whole_windows() {
         let t0 = Instant::now();
         // 10 ticks of 10 ms, then 10 of 20 ms, then 10 of 5 ms, then 3 more.
