@@ -265,20 +265,25 @@ fn check_received(out: &Path, info: &serde_json::Value, channels: &Channels, got
     assert!(events[0].starts_with("live view from tick 0"), "{events:?}");
 }
 
+/// `coordinator simulate SCENARIO --out OUT --no-plots --live LIVE`, for
+/// the caller's further flags.
+fn simulate_live(scenario: &Path, out: &Path, live: &str) -> Command {
+    let mut c = Command::new(bin("coordinator"));
+    c.arg("simulate")
+        .arg(scenario)
+        .arg("--out")
+        .arg(out)
+        .args(["--no-plots", "--live", live]);
+    c
+}
+
 #[test]
 fn simulate_live_is_what_the_trace_says() {
     let s = long_scenario("narrow_passage.toml", 1500);
     let out = temp_dir("live-sim");
     let port = free_port();
-    let mut cmd = Command::new(bin("coordinator"));
-    cmd.arg("simulate")
-        .arg(&s)
-        .arg("--out")
-        .arg(out.path())
-        .arg("--force")
-        .arg("--no-plots")
-        .args(["--live", &format!("127.0.0.1:{port}")])
-        .args(["--live-wait-client", "60"]);
+    let mut cmd = simulate_live(&s, out.path(), &format!("127.0.0.1:{port}"));
+    cmd.arg("--force").args(["--live-wait-client", "60"]);
     let (info, channels, got, ran) = watch(&mut cmd, port);
     ran.expect_code(0);
     check_received(out.path(), &info, &channels, &got);
@@ -310,14 +315,12 @@ fn a_bad_or_busy_live_address_is_invalid_input() {
     let s = scenario("narrow_passage.toml");
     let out = temp_dir("live-bad");
     let sim = |live: &str, extra: &[&str]| {
-        let mut c = Command::new(bin("coordinator"));
-        c.arg("simulate")
-            .arg(&s)
-            .arg("--out")
-            .arg(out.path())
-            .args(["--no-plots", "--force", "--live", live])
-            .args(extra);
-        run(&mut c, T)
+        run(
+            simulate_live(&s, out.path(), live)
+                .arg("--force")
+                .args(extra),
+            T,
+        )
     };
     let r = sim("localhost", &[]);
     r.expect_code(2);
@@ -542,13 +545,12 @@ fn a_killed_robot_is_an_event_and_leaves_the_cloud() {
 fn a_signal_ends_the_wait_for_a_viewer() {
     let out = temp_dir("live-term");
     let port = free_port();
-    let mut cmd = Command::new(bin("coordinator"));
-    cmd.arg("simulate")
-        .arg(scenario("narrow_passage.toml"))
-        .arg("--out")
-        .arg(out.path())
-        .args(["--no-plots", "--live", &format!("127.0.0.1:{port}")])
-        .args(["--live-wait-client", "600"]);
+    let mut cmd = simulate_live(
+        &scenario("narrow_passage.toml"),
+        out.path(),
+        &format!("127.0.0.1:{port}"),
+    );
+    cmd.args(["--live-wait-client", "600"]);
     let line = format!("{cmd:?}");
     let child = start(&mut cmd);
     // The server is up (and waiting) once it accepts a connection.
@@ -568,13 +570,8 @@ fn live_speed_paces_the_run_and_nothing_else() {
     let s = long_scenario("narrow_passage.toml", 300);
     let out = temp_dir("live-speed");
     let port = free_port();
-    let mut cmd = Command::new(bin("coordinator"));
-    cmd.arg("simulate")
-        .arg(&s)
-        .arg("--out")
-        .arg(out.path())
-        .args(["--no-plots", "--live", &format!("127.0.0.1:{port}")])
-        .args(["--live-speed", "10"]);
+    let mut cmd = simulate_live(&s, out.path(), &format!("127.0.0.1:{port}"));
+    cmd.args(["--live-speed", "10"]);
     let t = Instant::now();
     run(&mut cmd, T).expect_code(0);
     // 300 ticks of 10 ms at ten times real time: 0.3 s at least.
