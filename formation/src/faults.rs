@@ -177,11 +177,12 @@ pub enum FaultPlanError {
     },
 }
 
-/// How many times one robot can be restarted in a run. The multi-process
-/// runtime's limit (a robot's report blackboard has one entry per process
-/// of that id, and a crashed process's entry stays taken:
-/// `ipc_types::REPORT_ENTRIES`); the simulator keeps to it so every plan it
-/// accepts can be run multi-process.
+/// How many times one robot can be restarted in a run: a bound on the
+/// plan, so that one robot cannot take up the multi-process runtime's
+/// slack of report publishers for processes that died and are not yet
+/// cleaned up (the coordinator sizes `fpf/reports` for two processes per
+/// robot). The simulator keeps to it so every plan it accepts can be run
+/// multi-process.
 pub const MAX_RESTARTS_PER_ROBOT: usize = 15;
 
 impl FaultPlan {

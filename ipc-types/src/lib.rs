@@ -1,9 +1,10 @@
 //! Wire contract between the formation coordinator and the robot processes.
 //!
 //! * [`wire`]: `#[repr(C)]` zero-copy message types ([`SnapshotHeader`], [`RobotSlot`],
-//!   [`Report`], [`AnnounceHeader`]), their enums and [`PROTOCOL_VERSION`].
+//!   [`Report`], [`ReportHeader`], [`AnnounceHeader`]), their enums and [`PROTOCOL_VERSION`].
 //! * [`names`]: iceoryx2 service names (`fpf/announce`, `fpf/snapshot`, `fpf/tick`,
-//!   `fpf/done`, `fpf/report/<id>`).
+//!   `fpf/done`, `fpf/reports`).
+//! * [`seqlock`]: the sequence lock of the samples rewritten in place.
 //! * [`run`]: [`RunId`] and the per-user, per-run iceoryx2
 //!   [`Config`](iceoryx2::config::Config) ([`run_config`]) that isolates concurrent runs and
 //!   users on one host, the checks that keep other users' files out ([`prepare_run`]), plus
@@ -22,13 +23,13 @@ pub mod common;
 pub mod exit;
 pub mod names;
 pub mod run;
+pub mod seqlock;
 pub mod wake;
 pub mod wire;
 
 pub use names::{
-    announce_service, done_event, done_event_id, report_service, report_service_name, service_name,
-    snapshot_service, tick_event, ANNOUNCE_SERVICE, DONE_EVENT, REPORT_ENTRIES,
-    REPORT_SERVICE_PREFIX, SNAPSHOT_SERVICE, TICK_EVENT,
+    announce_service, done_event, done_event_id, report_service, service_name, snapshot_service,
+    tick_event, ANNOUNCE_SERVICE, DONE_EVENT, REPORT_SERVICE, SNAPSHOT_SERVICE, TICK_EVENT,
 };
 pub use run::{
     effective_uid, foreign_entries, global_mgmt_path, list_run_leftovers, max_run_id_len,
@@ -36,8 +37,8 @@ pub use run::{
     shm_prefix, user_root, RunError, RunId, RunIdError, RUN_ID_MAX_LEN, SHM_DIR, USER_ROOT_PREFIX,
 };
 pub use wire::{
-    AnnounceHeader, Report, ReportKind, RobotSlot, SlotStatus, SnapshotHeader, SnapshotKind,
-    PROTOCOL_VERSION, SCENARIO_HASH_LEN,
+    AnnounceHeader, Report, ReportHeader, ReportKind, RobotSlot, SlotStatus, SnapshotHeader,
+    SnapshotKind, PROTOCOL_VERSION, SCENARIO_HASH_LEN,
 };
 
 /// Re-export of the iceoryx2 crate version this contract is built against.

@@ -22,18 +22,11 @@ pub const SNAPSHOT_SERVICE: &str = "fpf/snapshot";
 pub const TICK_EVENT: &str = "fpf/tick";
 /// Name of the done event (robots -> coordinator, EventId = robot id).
 pub const DONE_EVENT: &str = "fpf/done";
-/// Prefix of the per-robot report services; the full name is `fpf/report/<robot id>`.
-pub const REPORT_SERVICE_PREFIX: &str = "fpf/report/";
-/// How many entries (keys `0..REPORT_ENTRIES`, each a [`crate::Report`])
-/// a robot's report blackboard `fpf/report/<robot id>` has. A robot process
-/// writes one of them, the first it can take, and overwrites it with every
-/// report; the coordinator reads it.
-///
-/// More than one because iceoryx2 0.10 never frees the entry of a writer
-/// that crashed (its producer flag stays set after the dead node's cleanup):
-/// each robot process that dies without exiting uses up one entry, so one
-/// robot id runs as at most this many processes in one run.
-pub const REPORT_ENTRIES: u32 = 16;
+/// Name of the report service (robots -> coordinator): publish-subscribe,
+/// one publisher per robot process, the coordinator its one subscriber.
+/// Each process sends one sample and rewrites it in place
+/// ([`crate::ReportHeader`]).
+pub const REPORT_SERVICE: &str = "fpf/reports";
 
 /// Builds an iceoryx2 [`ServiceName`] from a string (fails for empty names, names longer than
 /// 255 bytes or names starting with the reserved `iox2://`).
@@ -66,14 +59,9 @@ pub fn done_event() -> ServiceName {
     known(DONE_EVENT)
 }
 
-/// `fpf/report/<robot>` as string.
-pub fn report_service_name(robot: u32) -> String {
-    format!("{REPORT_SERVICE_PREFIX}{robot}")
-}
-
-/// `fpf/report/<robot>` as [`ServiceName`].
-pub fn report_service(robot: u32) -> ServiceName {
-    known(&report_service_name(robot))
+/// `fpf/reports` as [`ServiceName`].
+pub fn report_service() -> ServiceName {
+    known(REPORT_SERVICE)
 }
 
 /// The [`EventId`] a robot uses on the done event: its robot id. The done event service must
@@ -92,8 +80,7 @@ mod tests {
         assert_eq!(snapshot_service().as_str(), "fpf/snapshot");
         assert_eq!(tick_event().as_str(), "fpf/tick");
         assert_eq!(done_event().as_str(), "fpf/done");
-        assert_eq!(report_service(17).as_str(), "fpf/report/17");
-        assert_eq!(report_service(u32::MAX).as_str(), "fpf/report/4294967295");
+        assert_eq!(report_service().as_str(), "fpf/reports");
         assert_eq!(done_event_id(2047).as_value(), 2047);
         assert!(service_name("").is_err());
         assert!(service_name("iox2://x").is_err());

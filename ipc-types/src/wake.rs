@@ -352,35 +352,25 @@ impl WakePage {
     /// read begun before [`WakePage::snapshot_written`] and checked with
     /// [`WakePage::snapshot_unchanged`] is then refused.
     pub fn snapshot_writing(&self) {
-        let g = &self.header().snap.0;
-        g.store(g.load(Ordering::Relaxed) | 1, Ordering::Relaxed);
-        // The odd generation is visible before any of the writes after it.
-        std::sync::atomic::fence(Ordering::Release);
+        crate::seqlock::write_begin(&self.header().snap.0);
     }
 
     /// Coordinator: the in-place snapshot is whole again.
     pub fn snapshot_written(&self) {
-        let g = &self.header().snap.0;
-        g.store(
-            (g.load(Ordering::Relaxed) | 1).wrapping_add(1),
-            Ordering::Release,
-        );
+        crate::seqlock::write_end(&self.header().snap.0);
     }
 
     /// Robot: the snapshot's generation before a read, or `None` while the
     /// coordinator is rewriting it.
     pub fn snapshot_generation(&self) -> Option<u32> {
-        let g = self.header().snap.0.load(Ordering::Acquire);
-        (g & 1 == 0).then_some(g)
+        crate::seqlock::read_begin(&self.header().snap.0)
     }
 
     /// Robot: whether the snapshot read since
     /// [`WakePage::snapshot_generation`] returned `g` saw no rewrite, so
     /// that what was read is one whole snapshot.
     pub fn snapshot_unchanged(&self, g: u32) -> bool {
-        // The reads before this fence happen before the load after it.
-        std::sync::atomic::fence(Ordering::Acquire);
-        self.header().snap.0.load(Ordering::Relaxed) == g
+        crate::seqlock::read_valid(&self.header().snap.0, g)
     }
 
     /// The current tick sequence value.

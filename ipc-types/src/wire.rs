@@ -15,7 +15,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the wire protocol defined in this module. Bump on any layout or semantic change.
 /// Every header/report carries it in its `protocol_version` field.
-pub const PROTOCOL_VERSION: u32 = 4;
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// How many points of the virtual agent's trail (the route points it has
 /// passed, newest last) a snapshot carries; equals `formation::agent::TRAIL_LEN`
@@ -148,7 +148,7 @@ impl From<ReportKind> for u32 {
 /// 80 `va_vel`, 96 `deadline_ms`, 100 `ordered`, 104 `trail`, 232 `trail_len`,
 /// 236 `check`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v4::SnapshotHeader")]
+#[type_name("fpf::v5::SnapshotHeader")]
 #[repr(C)]
 pub struct SnapshotHeader {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -229,7 +229,7 @@ impl SnapshotHeader {
 /// 4 `status`, 8 `incarnation`, 16 `pos`, 32 `vel`, 48 `order`, 52 `order_cell`,
 /// 60 `follow`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v4::RobotSlot")]
+#[type_name("fpf::v5::RobotSlot")]
 #[repr(C)]
 pub struct RobotSlot {
     /// Robot id (equals the slot index).
@@ -279,7 +279,7 @@ impl RobotSlot {
 /// 8 `robot`, 12 `pid`, 16 `tick`, 24 `incarnation`, 32 `scenario_hash`, 64 `pos`, 80 `vel`,
 /// 96 `flags`, 100 `_reserved`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v4::Report")]
+#[type_name("fpf::v5::Report")]
 #[repr(C)]
 pub struct Report {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -329,6 +329,54 @@ impl Report {
     }
 }
 
+/// User header of a robot process's report sample (`fpf/reports`). Each
+/// robot process sends one report sample, its first report, and then
+/// rewrites that sample's [`Report`] in place for every later one, under
+/// the sequence lock whose word is [`ReportHeader::seq`]
+/// ([`crate::seqlock`]); the coordinator holds the sample and reads it in
+/// place.
+///
+/// `robot` and `pid` are written by the robot's transport, from the robot
+/// id it holds the lock of and its own process id, whatever the report in
+/// the payload claims: they say whose sample it is.
+///
+/// Layout (16 bytes, align 4, no implicit padding): offsets 0 `seq`,
+/// 4 `robot`, 8 `pid`, 12 `_reserved`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("fpf::v5::ReportHeader")]
+#[repr(C)]
+pub struct ReportHeader {
+    /// The sequence lock's word: odd while the report is rewritten,
+    /// moved on by two per rewrite. Only accessed atomically once sent.
+    pub seq: u32,
+    /// Robot id of the sending process.
+    pub robot: u32,
+    /// OS process id of the sending process.
+    pub pid: u32,
+    /// Zero.
+    pub _reserved: u32,
+}
+
+assert_no_padding!(ReportHeader {
+    seq: u32,
+    robot: u32,
+    pid: u32,
+    _reserved: u32,
+});
+
+impl ReportHeader {
+    /// The sequence word of the header at `h`, for atomic access.
+    ///
+    /// # Safety
+    /// `h` points to a live `ReportHeader` in shared memory, valid for the
+    /// returned lifetime, whose `seq` is only accessed atomically.
+    pub unsafe fn seq_word<'a>(h: *const ReportHeader) -> &'a std::sync::atomic::AtomicU32 {
+        // SAFETY: per the caller; `AtomicU32` has the layout of `u32`, and
+        // an atomic load from a read-only mapping is a plain load.
+        unsafe { std::sync::atomic::AtomicU32::from_ptr(std::ptr::addr_of!((*h).seq) as *mut u32) }
+    }
+}
+
 /// User header of the announce service (`fpf/announce`), whose payload is the scenario TOML
 /// text as a `[u8]` slice of length `len`. The service keeps a history of 1 so late-joining
 /// robots receive the current scenario.
@@ -336,7 +384,7 @@ impl Report {
 /// Layout (56 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4
 /// `coordinator_pid`, 8 `wake`, 12 `_reserved`, 16 `scenario_hash`, 48 `len`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v4::AnnounceHeader")]
+#[type_name("fpf::v5::AnnounceHeader")]
 #[repr(C)]
 pub struct AnnounceHeader {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -414,17 +462,17 @@ mod tests {
         unsafe {
             assert_eq!(
                 <SnapshotHeader as ZeroCopySend>::type_name(),
-                "fpf::v4::SnapshotHeader"
+                "fpf::v5::SnapshotHeader"
             );
             assert!(<SnapshotHeader as ZeroCopySend>::type_name().starts_with(&v));
             assert_eq!(
                 <RobotSlot as ZeroCopySend>::type_name(),
-                "fpf::v4::RobotSlot"
+                "fpf::v5::RobotSlot"
             );
-            assert_eq!(<Report as ZeroCopySend>::type_name(), "fpf::v4::Report");
+            assert_eq!(<Report as ZeroCopySend>::type_name(), "fpf::v5::Report");
             assert_eq!(
                 <AnnounceHeader as ZeroCopySend>::type_name(),
-                "fpf::v4::AnnounceHeader"
+                "fpf::v5::AnnounceHeader"
             );
         }
     }

@@ -115,7 +115,7 @@ fn buffer_overflow_borrow_limits_and_max_nodes() {
         .unwrap();
 
     let svc = a
-        .service_builder(&report_service(1))
+        .service_builder(&service_name("notes/report").unwrap())
         .publish_subscribe::<Report>()
         .max_nodes(2)
         .max_subscribers(1)
@@ -125,20 +125,20 @@ fn buffer_overflow_borrow_limits_and_max_nodes() {
         .create()
         .unwrap();
     let svc_b = b
-        .service_builder(&report_service(1))
+        .service_builder(&service_name("notes/report").unwrap())
         .publish_subscribe::<Report>()
         .open()
         .unwrap();
     // third node exceeds max_nodes(2)
     let err = c
-        .service_builder(&report_service(1))
+        .service_builder(&service_name("notes/report").unwrap())
         .publish_subscribe::<Report>()
         .open()
         .unwrap_err();
     assert_eq!(err, PublishSubscribeOpenError::ExceedsMaxNumberOfNodes);
     // requesting more than the service offers fails as well
     let err = b
-        .service_builder(&report_service(1))
+        .service_builder(&service_name("notes/report").unwrap())
         .publish_subscribe::<Report>()
         .max_subscribers(2)
         .open()

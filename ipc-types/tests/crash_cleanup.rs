@@ -69,7 +69,7 @@ fn child_process() {
                 .unwrap();
             let _snap_sub = snap.subscriber_builder().create().unwrap();
             let report = node
-                .service_builder(&report_service(CHILD_ROBOT))
+                .service_builder(&report_service())
                 .publish_subscribe::<Report>()
                 .create()
                 .unwrap();
@@ -85,21 +85,6 @@ fn child_process() {
             );
             println!("CRASHING");
             // exit without running any destructor: the node becomes "dead"
-            std::process::exit(0);
-        }
-        "crash_writer" => {
-            let board = node
-                .service_builder(&report_service(CHILD_ROBOT))
-                .blackboard_opener::<u32>()
-                .open()
-                .unwrap();
-            let writer = board.writer_builder().create().unwrap();
-            let entry = writer.entry::<Report>(&0).unwrap();
-            entry.update_with_copy(Report {
-                tick: 7,
-                ..Report::default()
-            });
-            println!("CRASHING");
             std::process::exit(0);
         }
         "wait" => {
@@ -126,7 +111,7 @@ fn child_process() {
                 node.wait(Duration::ZERO).unwrap();
             }
             let report = node
-                .service_builder(&report_service(CHILD_ROBOT))
+                .service_builder(&report_service())
                 .publish_subscribe::<Report>()
                 .create()
                 .unwrap();
@@ -215,7 +200,7 @@ fn dead_robot_is_cleaned_up() {
         assert_eq!(details.name().as_str(), format!("robot-{CHILD_ROBOT}"));
         assert_eq!(details.process_id().value() as u32, child_pid);
         assert!(ipc::Service::does_exist(
-            &report_service(CHILD_ROBOT),
+            &report_service(),
             &cfg,
             MessagingPattern::PublishSubscribe
         )
@@ -240,7 +225,7 @@ fn dead_robot_is_cleaned_up() {
         assert_eq!(states, vec![true], "only the coordinator is left");
         // a service whose only node died is removed together with the node
         assert!(!ipc::Service::does_exist(
-            &report_service(CHILD_ROBOT),
+            &report_service(),
             &cfg,
             MessagingPattern::PublishSubscribe
         )
@@ -369,72 +354,5 @@ fn sigterm_kills_process_that_never_called_node_wait() {
     // ... which a process without any node of its own can clean up
     dead.pop().unwrap().try_remove_stale_resources().unwrap();
     assert!(!ipc::Service::does_exist(&tick_event(), &cfg, MessagingPattern::Event).unwrap());
-    assert_clean_and_remove(&run);
-}
-
-/// iceoryx2 0.10 does not free the blackboard entry of a writer that
-/// crashed, even after the dead node's cleanup: its producer flag stays set.
-/// This is why a robot's report blackboard has `REPORT_ENTRIES` entries and
-/// a restarted robot takes the first free one. If this test fails, iceoryx2
-/// frees the entry now and one entry per robot would do.
-#[test]
-fn a_crashed_blackboard_writer_keeps_its_entry_taken() {
-    let _wd = Watchdog::new(
-        "a_crashed_blackboard_writer_keeps_its_entry_taken",
-        Duration::from_secs(60),
-    );
-    let run = fresh_run();
-    let coord = node_builder(&run)
-        .expect("prepare the run")
-        .name(&NodeName::new("coordinator").unwrap())
-        .create::<ipc::Service>()
-        .unwrap();
-    let board = coord
-        .service_builder(&report_service(CHILD_ROBOT))
-        .blackboard_creator::<u32>()
-        .max_readers(1)
-        .add::<Report>(0, Report::default())
-        .add::<Report>(1, Report::default())
-        .create()
-        .unwrap();
-    let reader = board.reader_builder().create().unwrap();
-    let first = reader.entry::<Report>(&0).unwrap();
-
-    let mut child = spawn_child("crash_writer", &run);
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    read_tag(&mut lines, "CRASHING");
-    assert!(child.wait().unwrap().success());
-    // What the crashed writer wrote is still readable.
-    assert_eq!(first.get().tick, 7);
-    let state = coord.try_cleanup_dead_nodes();
-    assert_eq!((state.cleanups, state.failed_cleanups), (1, 0));
-
-    // A new writer (the dead one's port is gone after the cleanup) ...
-    let robot = node_builder(&run)
-        .expect("prepare the run")
-        .name(&NodeName::new(&format!("robot-{CHILD_ROBOT}")).unwrap())
-        .create::<ipc::Service>()
-        .unwrap();
-    let opened = robot
-        .service_builder(&report_service(CHILD_ROBOT))
-        .blackboard_opener::<u32>()
-        .open()
-        .unwrap();
-    let writer = opened.writer_builder().create().unwrap();
-    // ... cannot take the crashed writer's entry, but can take another.
-    assert!(matches!(
-        writer.entry::<Report>(&0),
-        Err(iceoryx2::port::writer::EntryHandleMutError::HandleAlreadyExists)
-    ));
-    let second = writer.entry::<Report>(&1).unwrap();
-    second.update_with_copy(Report {
-        tick: 8,
-        ..Report::default()
-    });
-    assert_eq!(reader.entry::<Report>(&1).unwrap().get().tick, 8);
-
-    drop((second, writer, opened, robot));
-    drop((first, reader, board));
-    drop(coord);
     assert_clean_and_remove(&run);
 }

@@ -137,7 +137,7 @@ fn snapshot_reports_done_and_cleanup() {
         let done = node.service_builder(&done_event()).event().open().unwrap();
         let done_notifier = done.notifier_builder().create().unwrap();
         let report = node
-            .service_builder(&report_service(id))
+            .service_builder(&service_name(&format!("smoke/report/{id}")).unwrap())
             .publish_subscribe::<Report>()
             .max_publishers(1)
             .max_subscribers(1)
@@ -176,7 +176,7 @@ fn snapshot_reports_done_and_cleanup() {
     let mut report_subs = BTreeMap::new();
     for &id in &ROBOTS {
         let svc = coord
-            .service_builder(&report_service(id))
+            .service_builder(&service_name(&format!("smoke/report/{id}")).unwrap())
             .publish_subscribe::<Report>()
             .open()
             .unwrap();
@@ -349,11 +349,11 @@ fn snapshot_reports_done_and_cleanup() {
         services,
         [
             "fpf/done",
-            "fpf/report/17",
-            "fpf/report/3",
-            "fpf/report/42",
             "fpf/snapshot",
-            "fpf/tick"
+            "fpf/tick",
+            "smoke/report/17",
+            "smoke/report/3",
+            "smoke/report/42"
         ]
     );
 

@@ -4,7 +4,9 @@
 
 use core::mem::{align_of, offset_of, size_of, size_of_val};
 use iceoryx2::prelude::ZeroCopySend;
-use ipc_types::{AnnounceHeader, Report, RobotSlot, SnapshotHeader, PROTOCOL_VERSION};
+use ipc_types::{
+    AnnounceHeader, Report, ReportHeader, RobotSlot, SnapshotHeader, PROTOCOL_VERSION,
+};
 
 /// The layout of one wire type: fields are `(name, offset, size)` in
 /// declaration order.
@@ -44,7 +46,25 @@ const PINNED: &[(u32, &[Pinned])] = &[
     // 4: the same layouts; with the futex page the snapshot is one sample
     // rewritten in place under the page's sequence lock (ipc-types/src/wake.rs).
     (4, &[HEADER_V3, SLOT_V2, REPORT_V2, ANNOUNCE_V2]),
+    // 5: reports travel in one sample per robot process, rewritten in place
+    // under the sequence lock in its new user header.
+    (
+        5,
+        &[HEADER_V3, SLOT_V2, REPORT_V2, REPORT_HEADER_V5, ANNOUNCE_V2],
+    ),
 ];
+
+const REPORT_HEADER_V5: Pinned = Pinned {
+    name: "ReportHeader",
+    size: 16,
+    align: 4,
+    fields: &[
+        ("seq", 0, 4),
+        ("robot", 4, 4),
+        ("pid", 8, 4),
+        ("_reserved", 12, 4),
+    ],
+};
 
 const HEADER_V2: Pinned = Pinned {
     name: "SnapshotHeader",
@@ -198,6 +218,12 @@ fn measured() -> Vec<Layout> {
             flags,
             _reserved,
         }),
+        layout!(ReportHeader {
+            seq,
+            robot,
+            pid,
+            _reserved,
+        }),
         layout!(AnnounceHeader {
             protocol_version,
             coordinator_pid,
@@ -261,6 +287,7 @@ fn type_names_carry_protocol_version() {
             <SnapshotHeader as ZeroCopySend>::type_name(),
             <RobotSlot as ZeroCopySend>::type_name(),
             <Report as ZeroCopySend>::type_name(),
+            <ReportHeader as ZeroCopySend>::type_name(),
             <AnnounceHeader as ZeroCopySend>::type_name(),
         ]
     };

@@ -127,16 +127,17 @@ fn a_robot_killed_three_times_rejoins_each_time() {
     assert_clean(&rid);
 }
 
-/// Each crash of a robot process keeps one entry of its report blackboard
-/// taken (iceoryx2 0.10): after 16 processes of robot 1 were SIGKILLed, each
-/// once it had joined, the 17th says why it cannot run and exits 5, and the
-/// run goes on. (`--restart` plans stop at 15 restarts per robot, so the
-/// processes are started and killed from outside here.)
+/// A robot id rejoins after any number of crashes: 20 processes of robot 1
+/// are SIGKILLed, each once it had joined (more than the report service's
+/// slack of publishers, so the dead ones' ports must be freed for the next),
+/// and the 21st joins, runs, and ends with the run. (`--restart` plans stop
+/// at 15 restarts per robot, so the processes are started and killed from
+/// outside here.)
 #[test]
-fn a_robot_id_runs_as_at_most_sixteen_processes_per_run() {
+fn a_robot_id_rejoins_after_twenty_crashes() {
     let sc = long_scenario("self_organize_5.toml", 10_000_000);
-    let out = temp_dir("k16");
-    let rid = run_id("k16");
+    let out = temp_dir("k20");
+    let rid = run_id("k20");
     let coord = waiting_coordinator(&sc, &out, &rid, &[]);
     let others: Vec<Child> = [0, 2, 3, 4]
         .iter()
@@ -151,12 +152,9 @@ fn a_robot_id_runs_as_at_most_sixteen_processes_per_run() {
             .spawn()
             .unwrap()
     };
-    for k in 0..16 {
-        let log = out.join(format!("robot-1-{k}.log"));
-        let mut c = robot_one(&log);
-        // Joined: it has taken its entry and said hello on it.
+    let joined = |c: &mut Child, log: &Path, k: usize| {
         let end = Instant::now() + Duration::from_secs(30);
-        while !std::fs::read_to_string(&log)
+        while !std::fs::read_to_string(log)
             .unwrap_or_default()
             .contains("joined")
         {
@@ -164,40 +162,35 @@ fn a_robot_id_runs_as_at_most_sixteen_processes_per_run() {
             assert!(
                 c.try_wait().unwrap().is_none(),
                 "process {k} of robot 1 exited: {}",
-                std::fs::read_to_string(&log).unwrap_or_default()
+                std::fs::read_to_string(log).unwrap_or_default()
             );
             std::thread::sleep(Duration::from_millis(5));
         }
+    };
+    for k in 0..20 {
+        let log = out.join(format!("robot-1-{k}.log"));
+        let mut c = robot_one(&log);
+        joined(&mut c, &log, k);
         c.kill().unwrap();
         c.wait().unwrap();
     }
-    let last = out.join("robot-1-16.log");
+    let last = out.join("robot-1-20.log");
     let mut c = robot_one(&last);
-    let end = Instant::now() + Duration::from_secs(60);
-    let code = loop {
-        if let Some(s) = c.try_wait().unwrap() {
-            break s.code();
-        }
-        assert!(
-            Instant::now() < end,
-            "the 17th process of robot 1 did not exit"
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    };
-    let said = std::fs::read_to_string(&last).unwrap();
-    assert_eq!(code, Some(5), "{said}");
-    assert!(
-        said.contains(
-            "runs as at most 16 processes in one run (so it rejoins after at most 15 crashes)"
-        ),
-        "{said}"
-    );
-    // The run goes on with the other four, and ends cleanly on SIGINT.
+    joined(&mut c, &last, 20);
+    // It is a member again: it steps until the run ends on SIGINT.
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(c.try_wait().unwrap().is_none(), "the 21st process exited");
     signal(coord.id(), libc::SIGINT);
-    finish(coord, "coordinator".into(), T).expect_code(130);
+    let ran = finish(coord, "coordinator".into(), T);
+    ran.expect_code(130);
+    let rejoins = ran.stderr.matches("robot rejoined").count();
+    assert_eq!(rejoins, 20, "every process after the first rejoined: {ran}");
+    finish(c, "robot 1".into(), Duration::from_secs(60)).expect_code(0);
     for (i, o) in others.into_iter().enumerate() {
         finish(o, format!("robot {i}"), Duration::from_secs(60)).expect_code(0);
     }
+    let said = std::fs::read_to_string(&last).unwrap();
+    assert!(said.contains("joined"), "{said}");
     assert_clean(&rid);
 }
 

@@ -8,8 +8,8 @@
 //!   later one under the page's sequence lock, kept as history for robots
 //!   that subscribe later; with events, one sample per tick;
 //! - `fpf/tick` and `fpf/done`: events (the fallback wake-up, and hellos);
-//! - `fpf/report/<id>`: one blackboard per robot, whose entries robot
-//!   processes overwrite with every report;
+//! - `fpf/reports`: publish-subscribe, one publisher per robot process,
+//!   each sending one sample and rewriting it in place for every report;
 //! - the futex page ([`ipc_types::wake`]), the default wake-up.
 
 use crate::codec::SnapshotOut;
@@ -18,21 +18,18 @@ use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::reader::{BlackboardValue, EntryHandle, Reader};
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
 use ipc_types::common::process_alive;
 use ipc_types::wake::{WakeMode, WakePage};
 use ipc_types::{
     announce_service, done_event, node_builder, remove_run_leftovers, report_service, run_config,
-    snapshot_service, tick_event, AnnounceHeader, Report, ReportKind, RobotSlot, RunId,
-    SnapshotHeader, PROTOCOL_VERSION, REPORT_ENTRIES,
+    seqlock, snapshot_service, tick_event, AnnounceHeader, Report, ReportHeader, RobotSlot, RunId,
+    SnapshotHeader, PROTOCOL_VERSION,
 };
 use std::time::{Duration, Instant};
-
-// Every fault plan the simulator accepts can be run multi-process.
-const _: () =
-    assert!(formation::faults::MAX_RESTARTS_PER_ROBOT == ipc_types::REPORT_ENTRIES as usize - 1);
 
 use TransportError as E;
 
@@ -53,93 +50,132 @@ fn live_nodes(run: &RunId) -> Vec<String> {
     out
 }
 
-/// Robot `id`'s reports: its `fpf/report/<id>` blackboard, one entry of
-/// which the robot process overwrites with every report
-/// ([`ipc_types::REPORT_ENTRIES`] says why there are several).
+/// The robots' reports: the coordinator's one `fpf/reports` subscriber and,
+/// per robot id, the sample of its current process, read in place.
 ///
-/// A blackboard rather than a publish-subscribe service: a report is read
-/// once per tick and only the newest counts, so a queue buys nothing, and
-/// writing an entry is a copy into a lock-free cell where sending a sample
-/// loans, delivers and later reclaims a chunk. At N = 1024 the sample path
-/// was about 9 % of a robot's CPU and 4 % of the coordinator's (perf).
-struct ReportEntry {
-    entries: Vec<EntryHandle<ipc::Service, u32, Report>>,
-    /// Per entry, the value read last: a re-read of the same write is skipped.
-    last: Vec<Option<BlackboardValue<Report>>>,
-    /// The entry of the robot's current process (the one its hello came on).
-    current: usize,
-    _reader: Reader<ipc::Service, u32>,
+/// Each robot process sends one sample, its first report, and rewrites it
+/// in place for every later one ([`ReportHeader`]): a report costs the
+/// robot a copy and two stores, and the coordinator three loads and a copy,
+/// with none of iceoryx2's per-sample bookkeeping. One service for all
+/// robots also keeps the coordinator's descriptors at two per robot
+/// process (its connection and its data segment), where a service per
+/// robot took five.
+struct Reports {
+    sub: Subscriber<ipc::Service, Report, ReportHeader>,
+    /// Per robot id: its current process's sample and the sequence word of
+    /// the report read from it last.
+    current: Vec<Option<Held>>,
+    /// Per robot id: the sample of a newer process, received but not yet
+    /// read (it becomes the current one when it is).
+    fresh: Vec<Option<ReportSample>>,
+    /// A done event came since the last receive: a new process's first
+    /// sample may be waiting. A receive visits every connection, so it
+    /// runs only then, not for every report.
+    maybe_new: bool,
 }
 
-impl ReportEntry {
-    fn open(node: &Node<ipc::Service>, id: u32) -> Result<ReportEntry, E> {
-        let mut board = node
-            .service_builder(&report_service(id))
-            .blackboard_creator::<u32>()
-            .max_readers(1)
-            .max_nodes(4);
-        for k in 0..REPORT_ENTRIES {
-            board = board.add::<Report>(k, Report::default());
+type ReportSample = Sample<ipc::Service, Report, ReportHeader>;
+
+/// A robot process's report sample, held for as long as it is current.
+struct Held {
+    sample: ReportSample,
+    last: Option<u32>,
+}
+
+impl Held {
+    /// The report in the sample if it was rewritten since it was last read
+    /// and the read overlapped no rewrite (a torn read is dropped: the
+    /// robot signals again once its rewrite is done).
+    fn read(&mut self) -> Option<Report> {
+        // SAFETY: the header lies in a sample this subscriber holds, mapped
+        // while `sample` lives; its word is only accessed atomically.
+        let word = unsafe { ReportHeader::seq_word(self.sample.user_header()) };
+        let g = seqlock::read_begin(word)?;
+        if self.last == Some(g) {
+            return None;
         }
-        let svc = board.create().map_err(E::ipc("create report blackboard"))?;
-        let reader = svc
-            .reader_builder()
+        // SAFETY: the payload is a `Report` in the held sample; the
+        // volatile copy is checked by the sequence lock before it is used.
+        let r = unsafe { std::ptr::read_volatile(self.sample.payload() as *const Report) };
+        if !seqlock::read_valid(word, g) {
+            return None;
+        }
+        self.last = Some(g);
+        Some(r)
+    }
+}
+
+impl Reports {
+    fn open(node: &Node<ipc::Service>, nodes: usize, capacity: usize) -> Result<Reports, E> {
+        let sub = node
+            .service_builder(&report_service())
+            .publish_subscribe::<Report>()
+            .user_header::<ReportHeader>()
+            .max_publishers(nodes)
+            .max_subscribers(1)
+            .max_nodes(nodes)
+            .history_size(0)
+            .subscriber_max_buffer_size(1)
+            .subscriber_max_borrowed_samples(1)
             .create()
-            .map_err(E::ipc("report reader"))?;
-        let entries = (0..REPORT_ENTRIES)
-            .map(|k| reader.entry::<Report>(&k))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(E::ipc("report entry"))?;
-        Ok(ReportEntry {
-            last: (0..entries.len()).map(|_| None).collect(),
-            entries,
-            current: 0,
-            _reader: reader,
+            .map_err(E::ipc("create report service"))?
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .map_err(E::ipc("report subscriber"))?;
+        Ok(Reports {
+            sub,
+            current: (0..capacity).map(|_| None).collect(),
+            fresh: (0..capacity).map(|_| None).collect(),
+            maybe_new: false,
         })
     }
 
-    /// Entry `k`'s report if it was written since it was last read.
-    fn take_entry(&mut self, k: usize) -> Option<Report> {
-        let entry = &self.entries[k];
-        if self.last[k]
-            .as_ref()
-            .is_some_and(|l| entry.is_up_to_date(l))
-        {
-            return None;
+    /// Receives every first sample sent since the last receive, if a done
+    /// event said one may have come. Of two unread samples of one robot
+    /// id, the live process's wins (one process per id holds the id's
+    /// lock), else the one received last.
+    fn receive_new(&mut self) {
+        if !std::mem::take(&mut self.maybe_new) {
+            return;
         }
-        let v = entry.get();
-        let r = *v;
-        self.last[k] = Some(v);
-        // An entry's initial value (all zero) is no report.
-        (r.kind != 0).then_some(r)
-    }
-
-    /// The robot's next unread report: from its current process's entry,
-    /// or else a hello on another entry (a new process of this robot id),
-    /// which makes that entry the current one. Call it until it returns
-    /// `None`: one event or count can stand for writes to two entries (a
-    /// process that wrote and died, then its successor's hello).
-    fn take(&mut self) -> Option<Report> {
-        if let Some(r) = self.take_entry(self.current) {
-            return Some(r);
-        }
-        // Unread hellos on other entries: of processes that may since have
-        // died. The live one wins (one process per id holds the id's lock),
-        // else the last found.
-        let current = self.current;
-        let mut hello: Option<(usize, Report)> = None;
-        for k in (0..self.entries.len()).filter(|&k| k != current) {
-            if let Some(r) = self.take_entry(k) {
-                if r.report_kind() == Some(ReportKind::Hello)
-                    && !hello.is_some_and(|(_, h)| process_alive(h.pid) && !process_alive(r.pid))
-                {
-                    hello = Some((k, r));
+        loop {
+            let s = match self.sub.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::debug!(error = ?e, "report receive");
+                    break;
                 }
+            };
+            let h = *s.user_header();
+            let Some(slot) = self.fresh.get_mut(h.robot as usize) else {
+                continue;
+            };
+            let keep = slot
+                .as_ref()
+                .is_some_and(|old| process_alive(old.user_header().pid) && !process_alive(h.pid));
+            if !keep {
+                *slot = Some(s);
             }
         }
-        let (k, r) = hello?;
-        self.current = k;
-        Some(r)
+    }
+
+    /// Robot `id`'s next unread report: from its current process's sample,
+    /// or else the first report of a newer process, whose sample then
+    /// becomes the current one. Call it until it returns `None`.
+    fn take(&mut self, id: usize) -> Option<Report> {
+        loop {
+            if let Some(r) = self.current.get_mut(id)?.as_mut().and_then(Held::read) {
+                // A sample's initial value (all zero) is no report.
+                if r.kind != 0 {
+                    return Some(r);
+                }
+            }
+            self.receive_new();
+            let sample = self.fresh.get_mut(id)?.take()?;
+            self.current[id] = Some(Held { sample, last: None });
+        }
     }
 }
 
@@ -149,7 +185,7 @@ pub struct Iceoryx2Coordinator {
     snap_pub: Publisher<ipc::Service, [RobotSlot], SnapshotHeader>,
     tick: Notifier<ipc::Service>,
     done: Listener<ipc::Service>,
-    reports: Vec<ReportEntry>,
+    reports: Reports,
     announce: Publisher<ipc::Service, [u8], AnnounceHeader>,
     /// The futex page (`WakeMode::Futex`).
     wake: Option<WakePage>,
@@ -251,9 +287,7 @@ impl Iceoryx2Coordinator {
         let history = usize::from(wake == WakeMode::Futex);
         let snap_pub = open_snapshot(&node, nodes, capacity, history)?;
         let (tick, done) = open_events(&node, nodes, capacity)?;
-        let reports = (0..capacity as u32)
-            .map(|id| ReportEntry::open(&node, id))
-            .collect::<Result<Vec<_>, _>>()?;
+        let reports = Reports::open(&node, nodes, capacity)?;
         let wake_page = open_wake_page(run, capacity, wake)?;
         let announce = announce(&node, nodes, announcement)?;
         Ok(Iceoryx2Coordinator {
@@ -286,7 +320,22 @@ impl Iceoryx2Coordinator {
                 }
             }
         }
-        let _ = self.done.try_wait(|e| ids.push(e.id.as_value()));
+        self.done_events(None, ids);
+    }
+
+    /// Pushes the ids of the done events that came (waiting up to
+    /// `timeout` for the first, if given): any of them may stand for a new
+    /// process's first report sample.
+    fn done_events(&mut self, timeout: Option<Duration>, ids: &mut Vec<usize>) {
+        let before = ids.len();
+        let push = |e: EventActivation| ids.push(e.id.as_value());
+        let _ = match timeout {
+            Some(t) => self.done.timed_wait(push, t),
+            None => self.done.try_wait(push),
+        };
+        if ids.len() > before {
+            self.reports.maybe_new = true;
+        }
     }
 }
 
@@ -463,12 +512,12 @@ impl CoordinatorLink for Iceoryx2Coordinator {
     }
 
     fn wait_control(&mut self, timeout: Duration, ids: &mut Vec<usize>) {
-        let _ = self.done.timed_wait(|e| ids.push(e.id.as_value()), timeout);
+        self.done_events(Some(timeout), ids);
     }
 
     fn wait_reports(&mut self, pending: &[bool], timeout: Duration, ids: &mut Vec<usize>) -> bool {
         let Some(w) = &self.wake else {
-            let _ = self.done.timed_wait(|e| ids.push(e.id.as_value()), timeout);
+            self.done_events(Some(timeout), ids);
             return false;
         };
         // Sleep until the last robot's report (or the timeout), then read
@@ -488,7 +537,7 @@ impl CoordinatorLink for Iceoryx2Coordinator {
     }
 
     fn take_report(&mut self, id: usize) -> Option<Report> {
-        self.reports.get_mut(id)?.take()
+        self.reports.take(id)
     }
 
     fn one_report_per_signal(&self) -> bool {

@@ -1,23 +1,23 @@
 //! A robot's end of the iceoryx2 transport: the node and the id lock, the
 //! announcement, then the snapshot subscriber, the wake-up and the report
-//! entry.
+//! sample.
 
 use crate::codec::WireSnapshot;
 use crate::transport::{Announcement, RobotLink, TickWait, TransportError};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::port::writer::{EntryHandleMut, EntryHandleMutError, Writer, WriterCreateError};
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use ipc_types::common::process_alive;
 use ipc_types::wake::{WakeMode, WakePage, Woken};
 use ipc_types::{
-    announce_service, done_event, done_event_id, node_builder, report_service, run_config,
-    snapshot_service, tick_event, AnnounceHeader, Report, ReportKind, RobotSlot, RunId,
-    SnapshotHeader, PROTOCOL_VERSION, REPORT_ENTRIES,
+    announce_service, done_event, done_event_id, node_builder, report_service, run_config, seqlock,
+    snapshot_service, tick_event, AnnounceHeader, Report, ReportHeader, ReportKind, RobotSlot,
+    RunId, SnapshotHeader, PROTOCOL_VERSION,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -171,15 +171,14 @@ impl RobotNode {
             .notifier_builder()
             .create()
             .map_err(E::ipc("done notifier"))?;
-        let (writer, entry) = self.report_entry(deadline)?;
+        let reports = self.report_out(deadline)?;
         Ok(Iceoryx2Robot {
             coordinator_pid: announced.coordinator_pid,
             snap_sub,
             ticks,
             seen_seq,
             done,
-            entry,
-            _writer: writer,
+            reports,
             node: self,
             held: None,
             read_seq: seen_seq,
@@ -224,58 +223,92 @@ impl RobotNode {
         }
     }
 
-    /// This robot's report entry: the first free entry of its blackboard
-    /// (an entry stays taken after its writer crashed), overwritten with
-    /// every report (the coordinator reads the newest once per tick).
-    #[allow(clippy::type_complexity)]
-    fn report_entry(
-        &self,
-        deadline: Instant,
-    ) -> Result<
-        (
-            Writer<ipc::Service, u32>,
-            EntryHandleMut<ipc::Service, u32, Report>,
-        ),
-        E,
-    > {
-        let board = self
+    /// This process's report publisher on `fpf/reports`. Its slot may
+    /// still be held by dead processes whose nodes nobody has cleaned up
+    /// yet (fast restarts from outside): they are cleaned up and the
+    /// publisher retried until `deadline`.
+    fn report_out(&self, deadline: Instant) -> Result<ReportOut, E> {
+        let service = self
             .node
-            .service_builder(&report_service(self.id))
-            .blackboard_opener::<u32>()
+            .service_builder(&report_service())
+            .publish_subscribe::<Report>()
+            .user_header::<ReportHeader>()
             .open()
-            .map_err(E::ipc("open report blackboard"))?;
+            .map_err(E::ipc("open report service"))?;
         let mut backoff = Backoff::new();
-        let writer = loop {
-            match board.writer_builder().create() {
-                Ok(w) => break w,
-                // The blackboard has one writer. This process holds the
-                // id's lock, so the writer there is a dead incarnation's
-                // whose node nobody has cleaned up yet (a fast restart
-                // from outside).
-                Err(WriterCreateError::ExceedsMaxSupportedWriters) if Instant::now() < deadline => {
+        let publisher = loop {
+            match service.publisher_builder().max_loaned_samples(1).create() {
+                Ok(p) => break p,
+                Err(PublisherCreateError::ExceedsMaxSupportedPublishers)
+                    if Instant::now() < deadline =>
+                {
                     let removed = ipc_types::remove_dead_nodes(&self.run);
-                    tracing::debug!(removed, "report writer taken by a dead incarnation");
+                    tracing::debug!(removed, "report publishers taken by dead processes");
                     backoff.pause(&self.node)?;
                 }
-                Err(e) => return Err(E::ipc("report writer")(e)),
+                Err(e) => return Err(E::ipc("report publisher")(e)),
             }
         };
-        for k in 0..REPORT_ENTRIES {
-            match writer.entry::<Report>(&k) {
-                Ok(e) => return Ok((writer, e)),
-                Err(EntryHandleMutError::HandleAlreadyExists) => continue,
-                Err(e) => return Err(E::ipc("report entry")(e)),
-            }
-        }
-        Err(E::Ipc {
-            what: "report entry",
-            detail: format!(
-                "every one of the {REPORT_ENTRIES} report entries of {} is held by an earlier process of robot {} that crashed (iceoryx2 0.10 does not free a crashed writer's entry): one robot id runs as at most {REPORT_ENTRIES} processes in one run (so it rejoins after at most {} crashes); start a new run",
-                report_service(self.id),
-                self.id,
-                REPORT_ENTRIES - 1
-            ),
+        Ok(ReportOut {
+            publisher,
+            sent: None,
+            robot: self.id,
         })
+    }
+}
+
+/// This process's report sample: sent with the first report, then
+/// rewritten in place under the sequence lock in its header
+/// ([`ipc_types::ReportHeader`]), where the coordinator holds and reads it.
+struct ReportOut {
+    publisher: Publisher<ipc::Service, Report, ReportHeader>,
+    /// The sent sample's header and report in this process.
+    sent: Option<(*mut ReportHeader, *mut Report)>,
+    robot: u32,
+}
+
+impl ReportOut {
+    /// Sends `r`: the first time as a sample, then by rewriting it.
+    #[inline]
+    fn write(&mut self, r: &Report) -> Result<(), E> {
+        if let Some((h, p)) = self.sent {
+            // SAFETY: `h` and `p` are the header and payload of the one
+            // sample this publisher loaned and sent; its chunk is never
+            // loaned again, and the publisher's segment stays mapped while
+            // `publisher`, a field of the same struct, lives. The
+            // coordinator only reads it, under the sequence lock.
+            unsafe {
+                let word = ReportHeader::seq_word(h);
+                seqlock::write_begin(word);
+                std::ptr::write_volatile(p, *r);
+                seqlock::write_end(word);
+            }
+            return Ok(());
+        }
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(E::ipc("loan report"))?;
+        *sample.user_header_mut() = ReportHeader {
+            seq: 0,
+            robot: self.robot,
+            pid: std::process::id(),
+            _reserved: 0,
+        };
+        let mut sample = sample.write_payload(*r);
+        let place = (
+            sample.user_header_mut() as *mut ReportHeader,
+            sample.payload_mut() as *mut Report,
+        );
+        let delivered = sample.send().map_err(E::ipc("send report"))?;
+        if delivered == 0 {
+            return Err(E::Ipc {
+                what: "send report",
+                detail: "the coordinator's report subscriber is not connected".into(),
+            });
+        }
+        self.sent = Some(place);
+        Ok(())
     }
 }
 
@@ -294,8 +327,7 @@ pub struct Iceoryx2Robot {
     ticks: TickSource,
     seen_seq: u32,
     done: Notifier<ipc::Service>,
-    entry: EntryHandleMut<ipc::Service, u32, Report>,
-    _writer: Writer<ipc::Service, u32>,
+    reports: ReportOut,
     node: RobotNode,
     /// With the futex page: the one snapshot sample, received once and
     /// read in place at every tick (`ipc_types::wake`, *The snapshot in
@@ -311,7 +343,7 @@ impl RobotLink for Iceoryx2Robot {
         // Counted and notified under this process's own id, whatever the
         // report claims: the coordinator reads this robot's channel.
         let id = self.node.id;
-        self.entry.update_with_copy(*r);
+        self.reports.write(r)?;
         match (&self.ticks, r.report_kind()) {
             // Step reports are counted on the futex page; hellos and byes
             // (rare, outside the tick's collection) stay iceoryx2 events.
