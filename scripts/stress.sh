@@ -2,7 +2,7 @@
 # The many-robots stress benchmark, side by side with the machine's wake-up
 # floor, all measured in the same run.
 #
-#   scripts/stress.sh [--robots 8,64,256,1024,2048] [--ticks 300] [--repeats 3] [--out FILE]
+#   scripts/stress.sh [--robots 8,64,256,1024,2048,4096] [--ticks 300] [--repeats 3] [--out FILE]
 #                     [--timeout-s S] [--deadline-ms MS] [--work DIR] [--no-build]
 #                     [--profile robot|release]
 #                     [--no-fault] [--no-events] [--no-plot]
@@ -71,7 +71,7 @@
 #   detect_ms_note and the `fault` object in each row).
 set -euo pipefail
 
-ROBOTS="8,64,256,1024,2048"
+ROBOTS="8,64,256,1024,2048,4096"
 TICKS=300
 REPEATS=3
 OUT="out/stress/stress.json"

@@ -291,13 +291,13 @@ impl RunOutcome {
 
 /// Refuses a run whose robots need more open files than the limit allows.
 fn check_fd_limit(cfg: &RunConfig) -> Result<(), Failure> {
-    // Measured: 6 descriptors per robot with the futex wake-up (6170 at
-    // N = 1024, 12312 at N = 2048), 8 with iceoryx2 events, plus a few
-    // dozen of the coordinator's own (docs/performance.md); a run past the
-    // limit would fail half-way through its start-up instead.
+    // Measured: 3 descriptors per robot with the futex wake-up (797 at
+    // N = 256, 3101 at N = 1024), 5 with iceoryx2 events (1309 at N = 256),
+    // plus a few dozen of the coordinator's own (docs/performance.md); a
+    // run past the limit would fail half-way through its start-up instead.
     let per_robot = match cfg.wake {
-        Wake::Futex => 6,
-        Wake::Events => 8,
+        Wake::Futex => 3,
+        Wake::Events => 5,
     };
     let n = cfg.scenario.robots.count;
     let needed = per_robot * n as u64 + 256;
