@@ -715,6 +715,28 @@ impl Model {
         grid.iter().map(|&k| k as usize).chain(all)
     }
 
+    /// The smallest signed clearance from `q` to any obstacle, as
+    /// [`crate::obstacle::min_clearance`] gives it, whenever that is below
+    /// `t`; otherwise some value of at least `t` (`INFINITY` if none).
+    /// Obstacles whose box lies `t` or more away along an axis cannot be
+    /// nearer than `t`, so they are skipped; the rest are measured exactly
+    /// as the full scan does, so a result below `t` has the same bits (the
+    /// margin covers the rounding of the box test).
+    pub fn min_clearance_below(&self, q: Vector2<f64>, t: f64) -> f64 {
+        let near = t + (t.abs() * 1e-9 + 1e-12);
+        let (lo, hi) = ([q.x - near, q.y - near], [q.x + near, q.y + near]);
+        let mut best = f64::INFINITY;
+        for k in self.obstacles_near(q, near) {
+            if let Some(b) = self.obstacle_boxes.get(k) {
+                if near > 0.0 && (b[0] > hi[0] || b[1] > hi[1] || b[2] < lo[0] || b[3] < lo[1]) {
+                    continue;
+                }
+            }
+            best = best.min(self.obstacles[k].nearest(q).clearance());
+        }
+        best
+    }
+
     /// Every obstacle piece near `q` as a constraint keeping clearance `r`
     /// (a polygon by its edges: each edge is convex, so the half-plane at
     /// its nearest point holds all of it, also for a concave polygon).

@@ -422,7 +422,9 @@ impl Recorder {
             if to_trace {
                 self.trace_state(tick, id as i64, &s);
             }
-            let c = crate::obstacle::min_clearance(&model.obstacles, s.pos);
+            // Exact below both the radius and the smallest so far, which
+            // is all the figures need (the min, and who is within radius).
+            let c = model.min_clearance_below(s.pos, min_clear.max(self.radius));
             min_clear = min_clear.min(c);
             if c < self.radius {
                 self.ro.insert(id);

@@ -320,3 +320,37 @@ fn a_cut_off_far_beyond_every_pair_changes_nothing() {
             .collect::<Vec<_>>()
     );
 }
+
+/// The pruned clearance the metrics use equals the full scan's, bit for
+/// bit, wherever it is below the threshold, and is at least the threshold
+/// otherwise: with and without an obstacle cut-off (grid or scan), for
+/// thresholds from inside an obstacle to infinity.
+#[test]
+fn pruned_clearance_is_the_full_scan_below_its_threshold() {
+    let cases = [scenario(4, Some(1.5)), scenario(4, None)];
+    let models: Vec<Model> = cases
+        .iter()
+        .map(|s| s.compile().expect("compiles").0)
+        .collect();
+    let thresholds = [-0.2, 0.0, 0.05, 0.3, 1.0, 1.5, 2.0, 6.0, f64::INFINITY];
+    let below = std::cell::Cell::new(0);
+    proptest!(ProptestConfig::with_cases(600), |(x in -8.0f64..8.0, y in -8.0f64..8.0, k in 0usize..9)| {
+        for model in &models {
+            let q = Vector2::new(x, y);
+            let t = thresholds[k];
+            let full = formation::obstacle::min_clearance(&model.obstacles, q);
+            let got = model.min_clearance_below(q, t);
+            if full < t {
+                prop_assert_eq!(got.to_bits(), full.to_bits(), "q {:?} t {}", q, t);
+                below.set(below.get() + 1);
+            } else {
+                prop_assert!(got >= t, "q {:?} t {}: {} < t (full {})", q, t, got, full);
+            }
+        }
+    });
+    assert!(
+        below.get() > 100,
+        "below the threshold in only {} cases",
+        below.get()
+    );
+}
