@@ -96,14 +96,13 @@ fn bench(c: &mut Criterion) {
     }
 }
 
-/// A robot process's start-up model (`Scenario::compile_model`), which
-/// solves the formation's equilibrium radius for N members.
+/// A robot process's start-up model (`Scenario::compile_robot_model`).
 fn bench_model(c: &mut Criterion) {
     let mut g = c.benchmark_group("robot_model/cutoff");
     for n in SIZES {
         let sc = scenario(n, true, true);
         g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
-            b.iter(|| black_box(sc.compile_model().expect("valid")))
+            b.iter(|| black_box(sc.compile_robot_model().expect("valid")))
         });
     }
     g.finish();

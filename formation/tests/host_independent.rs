@@ -50,8 +50,9 @@ fn the_stress_scenario_with_cut_offs_gives_the_same_bits_on_every_host() {
 
 #[test]
 fn a_robot_s_model_alone_steps_exactly_like_the_full_compile() {
-    // Robot processes build only the model (`compile_model`: no validation,
-    // no start positions); their steps must be the reference's, bit for bit.
+    // Robot processes build only the model their step reads
+    // (`compile_robot_model`: no validation, no start positions, no route
+    // settings); their steps must be the reference's, bit for bit.
     for rel in [
         "scenarios/stress/stress_64.toml",
         "scenarios/narrow_passage.toml",
@@ -62,6 +63,12 @@ fn a_robot_s_model_alone_steps_exactly_like_the_full_compile() {
         let s = Scenario::load(&path).expect("scenario loads");
         let (full, init) = s.compile().expect("compiles");
         let alone = s.compile_model().expect("model");
+        let robot = s.compile_robot_model().expect("robot model");
+        assert_eq!(
+            full.guide_pull.map(f64::to_bits),
+            robot.guide_pull.map(f64::to_bits),
+            "{rel}: guide pull"
+        );
         let snap = formation::dynamics::SliceSnapshot {
             va: init.va,
             robots: &init.robots,
@@ -74,6 +81,11 @@ fn a_robot_s_model_alone_steps_exactly_like_the_full_compile() {
                 bits(formation::step_robot(&full, &snap, i)),
                 bits(formation::step_robot(&alone, &snap, i)),
                 "{rel}: robot {i}"
+            );
+            assert_eq!(
+                bits(formation::step_robot(&full, &snap, i)),
+                bits(formation::step_robot(&robot, &snap, i)),
+                "{rel}: robot {i}, robot model"
             );
         }
         let va = |m: &formation::Model| bits(Some(formation::step_virtual_agent(m, &snap)));

@@ -275,10 +275,11 @@ fn check_announcement(
         )));
     }
     // The coordinator validated the scenario it announces, and the hash
-    // matched: only the model is built here (validation and the start
-    // positions are O(N) per robot, O(N^2) for a whole start-up).
+    // matched: only the model the step reads is built here (validation,
+    // the start positions and the route settings' equilibrium radius are
+    // O(N) per robot, O(N^2) for a whole start-up).
     let model = scenario
-        .compile_model()
+        .compile_robot_model()
         .map_err(|e| AgentError::Mismatch(format!("announced scenario is invalid: {e}")))?;
     Ok((scenario, model))
 }

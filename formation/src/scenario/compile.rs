@@ -26,12 +26,33 @@ impl Scenario {
         Ok((model, init))
     }
 
-    /// The model alone, checked with [`Scenario::validate_parameters`]: for
-    /// a robot process, whose coordinator validated the whole scenario it
-    /// announced. Skips the start positions and their checks, which are
-    /// O(N) (each draw tested against every obstacle) in every one of N
-    /// robot processes: O(N^2) for a whole start-up.
+    /// The model alone, checked with [`Scenario::validate_parameters`].
+    /// Skips the start positions and their checks, which are O(N) (each
+    /// draw tested against every obstacle). A robot process, whose
+    /// coordinator validated the whole scenario it announced, builds
+    /// [`Scenario::compile_robot_model`].
     pub fn compile_model(&self) -> Result<Model, Issues> {
+        let (mut model, peak_pull) = self.compile_step_model()?;
+        let peak_pull = peak_pull.unwrap_or_else(|| model.fpf.peak_pull(10.0 / model.fpf.s1).1);
+        model.route = self.route_settings(&model, peak_pull);
+        Ok(model)
+    }
+
+    /// The model a robot process steps with: [`Scenario::compile_model`]
+    /// without the route planner's settings, which only the coordinator's
+    /// virtual agent reads (`model.route` stays disabled, all zeros). Their
+    /// equilibrium radius is O(N) to solve, so O(N^2) for a whole
+    /// start-up; every value the robot's step reads has the same bits as
+    /// in [`Scenario::compile_model`].
+    pub fn compile_robot_model(&self) -> Result<Model, Issues> {
+        Ok(self.compile_step_model()?.0)
+    }
+
+    /// The model with the route settings disabled, and the FPF's peak pull
+    /// over its working range if the guide needs it (the guide's pull is
+    /// also what the route's pull clearance is measured against): sampled
+    /// at most once, since the 4000-point scan is most of a model build.
+    fn compile_step_model(&self) -> Result<(Model, Option<f64>), Issues> {
         self.validate_parameters()?;
         let fpf = self
             .fpf_params()
@@ -67,7 +88,7 @@ impl Scenario {
             .collect();
         let guide_pull = (self.route.enabled && !self.obstacles.is_empty())
             .then(|| fpf.peak_pull(10.0 / fpf.s1).1);
-        let mut model = Model {
+        let model = Model {
             dt: self.dt,
             fpf,
             robot_repulsion: self.repulsion.robot,
@@ -113,13 +134,13 @@ impl Scenario {
             },
             eq_cache: Default::default(),
         };
-        model.route = self.route_settings(&model);
-        Ok(model)
+        Ok((model, guide_pull))
     }
 
     /// The `[route]` table compiled against the model: the clearances come
-    /// from the robot radius and the formation's equilibrium radius.
-    fn route_settings(&self, model: &Model) -> RouteSettings {
+    /// from the robot radius and the formation's equilibrium radius, the
+    /// pull clearance from the FPF's `peak_pull`.
+    fn route_settings(&self, model: &Model, peak_pull: f64) -> RouteSettings {
         let rs = &self.route;
         let ring = model.equilibrium_radius(self.robots.count);
         RouteSettings {
@@ -131,7 +152,7 @@ impl Scenario {
                 squeeze_penalty: rs.squeeze_penalty.unwrap_or(2.0 * ring),
                 max_nodes: rs.max_nodes,
             },
-            pull_clearance: pull_clearance(model),
+            pull_clearance: pull_clearance(model, peak_pull),
             stall_ticks: (rs.stall_time / self.dt).ceil().min(u64::MAX as f64) as u64,
             stall_progress: rs.stall_progress,
             stall_lag: rs.stall_lag,
@@ -166,8 +187,8 @@ impl Scenario {
 /// The smallest distance from a wall beyond which the obstacle repulsion
 /// never pushes harder than the FPF's strongest pull (sampled over the
 /// repulsion's working range): closer, a robot cannot be pulled in.
-fn pull_clearance(model: &Model) -> f64 {
-    let pull = model.fpf.peak_pull(10.0 / model.fpf.s1).1;
+/// `pull` is that strongest pull, `model.fpf.peak_pull(10.0 / s1).1`.
+fn pull_clearance(model: &Model, pull: f64) -> f64 {
     let rep = &model.obstacle_repulsion;
     let span = 20.0 / rep.s;
     let n = 4000;
