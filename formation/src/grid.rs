@@ -503,8 +503,10 @@ impl SpacingGrid {
     /// Whether a placed point is closer than the separation to `q`.
     pub fn crowded(&self, q: Vector2<f64>) -> bool {
         let (cx, cy) = self.key(q);
-        (cx - 1..=cx + 1).any(|gx| {
-            (cy - 1..=cy + 1).any(|gy| {
+        // Saturating: a far-off point's key is clamped to the i64 range.
+        let around = |c: i64| c.saturating_sub(1)..=c.saturating_add(1);
+        around(cx).any(|gx| {
+            around(cy).any(|gy| {
                 self.cells
                     .get(&(gx, gy))
                     .is_some_and(|ps| ps.iter().any(|p| (p - q).norm() < self.sep))
