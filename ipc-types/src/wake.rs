@@ -378,8 +378,9 @@ impl WakePage {
         self.header().seq.0.load(Ordering::Acquire)
     }
 
-    /// Robot: waits until the sequence differs from `seen`, at most `timeout`.
-    pub fn wait_tick(&self, seen: u32, timeout: Duration) -> Woken {
+    /// Robot: waits until the sequence differs from `seen`, at most
+    /// `timeout` (`None`: until a wake-up or a signal).
+    pub fn wait_tick(&self, seen: u32, timeout: Option<Duration>) -> Woken {
         let w = &self.header().seq.0;
         let now = w.load(Ordering::Acquire);
         if now != seen {
@@ -417,7 +418,7 @@ impl WakePage {
     pub fn wait_done(&self, seen: u32, timeout: Duration) -> u32 {
         let w = &self.header().done.0;
         if w.load(Ordering::Acquire) == seen {
-            let _ = futex_wait(w, seen, timeout);
+            let _ = futex_wait(w, seen, Some(timeout));
         }
         w.load(Ordering::Acquire)
     }
@@ -529,11 +530,14 @@ fn map(fd: libc::c_int, len: usize, path: &std::path::Path) -> Result<*mut u8, W
 }
 
 /// `FUTEX_WAIT` (shared: the word is in a file mapping) with a timeout.
-fn futex_wait(word: &AtomicU32, expected: u32, timeout: Duration) -> io::Result<()> {
-    let ts = libc::timespec {
-        tv_sec: timeout.as_secs().min(i64::MAX as u64) as libc::time_t,
-        tv_nsec: timeout.subsec_nanos() as libc::c_long,
-    };
+fn futex_wait(word: &AtomicU32, expected: u32, timeout: Option<Duration>) -> io::Result<()> {
+    let ts = timeout.map(|t| libc::timespec {
+        tv_sec: t.as_secs().min(i64::MAX as u64) as libc::time_t,
+        tv_nsec: t.subsec_nanos() as libc::c_long,
+    });
+    let tsp = ts
+        .as_ref()
+        .map_or(std::ptr::null(), |t| t as *const libc::timespec);
     // SAFETY: word points into a live shared mapping; ts outlives the call.
     let r = unsafe {
         libc::syscall(
@@ -541,7 +545,7 @@ fn futex_wait(word: &AtomicU32, expected: u32, timeout: Duration) -> io::Result<
             word.as_ptr(),
             libc::FUTEX_WAIT,
             expected,
-            &ts as *const libc::timespec,
+            tsp,
         )
     };
     if r == 0 {
@@ -697,7 +701,7 @@ mod tests {
                 std::thread::spawn(move || {
                     for _ in 0..50u64 {
                         loop {
-                            match page.wait_tick(seen, Duration::from_secs(5)) {
+                            match page.wait_tick(seen, Some(Duration::from_secs(5))) {
                                 Woken::Tick(s) => {
                                     seen = s;
                                     break;
@@ -738,12 +742,12 @@ mod tests {
         let p = WakePage::create(&r, 1).expect("create");
         let t0 = std::time::Instant::now();
         assert_eq!(
-            p.wait_tick(p.seq(), Duration::from_millis(30)),
+            p.wait_tick(p.seq(), Some(Duration::from_millis(30))),
             Woken::TimedOut
         );
         assert!(t0.elapsed() >= Duration::from_millis(25));
         assert_eq!(
-            p.wait_tick(p.seq().wrapping_add(1), Duration::ZERO),
+            p.wait_tick(p.seq().wrapping_add(1), Some(Duration::ZERO)),
             Woken::Tick(p.seq())
         );
     }

@@ -297,6 +297,74 @@ fn hanging_robot_misses_its_deadline_and_its_stale_report_is_refused() {
     assert_eq!(bad.code(), Some(7), "{bad}");
 }
 
+/// The robot processes of run `rid` that are still alive (by command line).
+fn robots_of(rid: &ipc_types::RunId) -> Vec<u32> {
+    let tag = format!("--run-id\0{}\0", rid.as_str());
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|p| p.parse::<u32>().ok()) else {
+            continue;
+        };
+        let cmd = std::fs::read(e.path().join("cmdline")).unwrap_or_default();
+        let cmd = String::from_utf8_lossy(&cmd);
+        let zombie = std::fs::read_to_string(e.path().join("stat")).is_ok_and(|s| {
+            s.rsplit(')')
+                .next()
+                .is_some_and(|r| r.trim_start().starts_with('Z'))
+        });
+        if cmd.contains("robot-agent") && cmd.contains(&tag) && !zombie {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+/// Robots the coordinator spawned wait for ticks without a timeout (their
+/// parent's death is signalled to them instead): SIGKILLed, the coordinator
+/// leaves none of them waiting, each notices within its 1 s timeout plus a
+/// liveness check, and the last one cleans the run up.
+#[test]
+fn spawned_robots_stop_when_the_coordinator_dies() {
+    let sc = long_scenario("self_organize_5.toml", 10_000_000);
+    let out = temp_dir("sdeath");
+    let rid = run_id("sd");
+    let ready = out.join(".ready");
+    let coord = start(
+        coordinator_run(&sc, &out, rid.as_str())
+            .arg("--spawn")
+            .arg("--ready-file")
+            .arg(&ready),
+    );
+    let end = Instant::now() + Duration::from_secs(60);
+    while robots_of(&rid).len() < 5 {
+        assert!(Instant::now() < end, "the robots did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Ticking for a while: every robot is waiting untimed between ticks.
+    std::thread::sleep(Duration::from_millis(1500));
+    signal(coord.id(), libc::SIGKILL);
+    let killed_at = Instant::now();
+    let _ = finish(coord, "coordinator".into(), Duration::from_secs(30));
+    while !robots_of(&rid).is_empty() {
+        assert!(
+            killed_at.elapsed() < Duration::from_secs(10),
+            "robots {:?} still run {:?} after the coordinator died",
+            robots_of(&rid),
+            killed_at.elapsed()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let end = Instant::now() + Duration::from_secs(10);
+    while !ipc_types::list_run_leftovers(&rid)
+        .unwrap_or_default()
+        .is_empty()
+    {
+        assert!(Instant::now() < end, "the last robot did not clean up");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_clean(&rid);
+}
+
 #[test]
 fn robots_stop_when_the_coordinator_dies_and_the_id_can_be_reused() {
     let sc = long_scenario("narrow_passage.toml", 10_000_000);

@@ -2,6 +2,7 @@
 //! futex page as the default wake-up.
 
 mod coordinator;
+pub mod parent;
 mod robot;
 
 pub use coordinator::{Iceoryx2Coordinator, Leftovers};

@@ -2,6 +2,7 @@
 //! announcement, then the snapshot subscriber, the wake-up and the report
 //! sample.
 
+use super::parent;
 use crate::codec::WireSnapshot;
 use crate::transport::{Announcement, RobotLink, TickWait, TransportError};
 use iceoryx2::node::NodeView;
@@ -182,6 +183,7 @@ impl RobotNode {
             node: self,
             held: None,
             read_seq: seen_seq,
+            parent_watched: parent::watch(announced.coordinator_pid),
         })
     }
 
@@ -335,6 +337,9 @@ pub struct Iceoryx2Robot {
     held: Option<Sample<ipc::Service, [RobotSlot], SnapshotHeader>>,
     /// The tick sequence value of the last in-place read.
     read_seq: u32,
+    /// This robot's parent is the coordinator and its death is signalled
+    /// ([`parent::watch`]).
+    parent_watched: bool,
 }
 
 impl RobotLink for Iceoryx2Robot {
@@ -360,14 +365,21 @@ impl RobotLink for Iceoryx2Robot {
     #[inline]
     fn wait_tick(&mut self, timeout: Duration) -> Result<TickWait, E> {
         match &self.ticks {
-            TickSource::Futex(w) => Ok(match w.wait_tick(self.seen_seq, timeout) {
-                Woken::Tick(s) => {
-                    self.seen_seq = s;
-                    TickWait::Tick
-                }
-                Woken::TimedOut => TickWait::Idle,
-                Woken::Interrupted => TickWait::Interrupted,
-            }),
+            TickSource::Futex(w) => {
+                // Untimed while the coordinator, this robot's parent, lives
+                // (`parent`): its death interrupts the wait instead.
+                let timed = !self.parent_watched || parent::gone();
+                Ok(match w.wait_tick(self.seen_seq, timed.then_some(timeout)) {
+                    Woken::Tick(s) => {
+                        self.seen_seq = s;
+                        TickWait::Tick
+                    }
+                    Woken::TimedOut => TickWait::Idle,
+                    // The liveness check of an idle robot follows.
+                    Woken::Interrupted if !timed && parent::gone() => TickWait::Idle,
+                    Woken::Interrupted => TickWait::Interrupted,
+                })
+            }
             TickSource::Events(l) => match l.timed_wait(|_| {}, timeout) {
                 Err(ListenerWaitError::InterruptSignal) => Ok(TickWait::Interrupted),
                 Err(e) => Err(E::ipc("wait for tick")(e)),
