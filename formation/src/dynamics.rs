@@ -240,8 +240,11 @@ pub struct Model {
     /// for rounding), or `None` with `dynamics.safety = "off"`.
     pub safety_radius: Option<f64>,
     /// The pull (N) towards the virtual agent's trail on a robot that
-    /// cannot see the agent, or `None` without a route or obstacles.
-    pub guide_pull: Option<f64>,
+    /// cannot see the agent ([`Model::guide_pull`]), or `None` without a
+    /// route or obstacles. Sampled from the FPF on first use: a robot
+    /// process that never follows the trail never pays the 4000-point scan,
+    /// most of its model build.
+    pub(crate) guide: Option<std::sync::OnceLock<f64>>,
     /// The route planner's settings.
     pub route: crate::route::RouteSettings,
     /// Memo of [`Model::equilibrium_radius`] by member count.
@@ -379,7 +382,7 @@ impl Model {
         q: Vector2<f64>,
         va: Vector2<f64>,
     ) -> Option<Vector2<f64>> {
-        self.guide_pull?;
+        self.guide.as_ref()?;
         let n = snap.trail_len();
         if n == 0 || (!snap.follows_trail(i) && crate::route::visible(&self.obstacles, q, va, 0.0))
         {
@@ -396,10 +399,17 @@ impl Model {
     fn guide_force(&self, q: Vector2<f64>, target: Vector2<f64>) -> Vector2<f64> {
         let d = target - q;
         let n = d.norm();
-        match self.guide_pull {
+        match self.guide_pull() {
             Some(f) if n > 0.0 => d * (f / n),
             _ => Vector2::zeros(),
         }
+    }
+
+    /// The guide's pull (N): the FPF's strongest inward pull over its
+    /// working range, or `None` without a route or obstacles.
+    pub fn guide_pull(&self) -> Option<f64> {
+        let peak = || self.fpf.peak_pull(10.0 / self.fpf.s1).1;
+        self.guide.as_ref().map(|g| *g.get_or_init(peak))
     }
 
     /// The radius of the regular `n`-gon in equilibrium: where the FPF's

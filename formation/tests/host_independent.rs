@@ -65,8 +65,8 @@ fn a_robot_s_model_alone_steps_exactly_like_the_full_compile() {
         let alone = s.compile_model().expect("model");
         let robot = s.compile_robot_model().expect("robot model");
         assert_eq!(
-            full.guide_pull.map(f64::to_bits),
-            robot.guide_pull.map(f64::to_bits),
+            full.guide_pull().map(f64::to_bits),
+            robot.guide_pull().map(f64::to_bits),
             "{rel}: guide pull"
         );
         let snap = formation::dynamics::SliceSnapshot {

@@ -32,8 +32,10 @@ impl Scenario {
     /// coordinator validated the whole scenario it announced, builds
     /// [`Scenario::compile_robot_model`].
     pub fn compile_model(&self) -> Result<Model, Issues> {
-        let (mut model, peak_pull) = self.compile_step_model()?;
-        let peak_pull = peak_pull.unwrap_or_else(|| model.fpf.peak_pull(10.0 / model.fpf.s1).1);
+        let mut model = self.compile_step_model()?;
+        let peak_pull = model
+            .guide_pull()
+            .unwrap_or_else(|| model.fpf.peak_pull(10.0 / model.fpf.s1).1);
         model.route = self.route_settings(&model, peak_pull);
         Ok(model)
     }
@@ -45,14 +47,14 @@ impl Scenario {
     /// start-up; every value the robot's step reads has the same bits as
     /// in [`Scenario::compile_model`].
     pub fn compile_robot_model(&self) -> Result<Model, Issues> {
-        Ok(self.compile_step_model()?.0)
+        self.compile_step_model()
     }
 
-    /// The model with the route settings disabled, and the FPF's peak pull
-    /// over its working range if the guide needs it (the guide's pull is
-    /// also what the route's pull clearance is measured against): sampled
-    /// at most once, since the 4000-point scan is most of a model build.
-    fn compile_step_model(&self) -> Result<(Model, Option<f64>), Issues> {
+    /// The model with the route settings disabled; the guide's pull (also
+    /// what the route's pull clearance is measured against) is sampled at
+    /// most once, on first use, since the 4000-point scan is most of a
+    /// model build.
+    fn compile_step_model(&self) -> Result<Model, Issues> {
         self.validate_parameters()?;
         let fpf = self
             .fpf_params()
@@ -86,8 +88,8 @@ impl Scenario {
                 [lo[0], lo[1], hi[0], hi[1]]
             })
             .collect();
-        let guide_pull = (self.route.enabled && !self.obstacles.is_empty())
-            .then(|| fpf.peak_pull(10.0 / fpf.s1).1);
+        let guide = (self.route.enabled && !self.obstacles.is_empty())
+            .then(std::sync::OnceLock::new);
         let model = Model {
             dt: self.dt,
             fpf,
@@ -117,7 +119,7 @@ impl Scenario {
             robot_radius: self.robots.radius,
             safety_radius: (self.dynamics.safety == Safety::On)
                 .then_some(self.robots.radius * (1.0 + 1e-9) + 1e-12),
-            guide_pull,
+            guide,
             route: RouteSettings {
                 enabled: false,
                 params: RouteParams {
@@ -134,7 +136,7 @@ impl Scenario {
             },
             eq_cache: Default::default(),
         };
-        Ok((model, guide_pull))
+        Ok(model)
     }
 
     /// The `[route]` table compiled against the model: the clearances come
