@@ -23,7 +23,10 @@
 #      (/proc/PID/smaps_rollup) and the coordinator's open descriptors,
 #   3b. the same run with iceoryx2 events as the wake-up (--wake events, the
 #      fallback; skipped with --no-events), digest-checked too: the gain of
-#      the futex broadcast is ticks_per_second / events.ticks_per_second,
+#      the futex broadcast is ticks_per_second / events.ticks_per_second;
+#      where the coordinator refuses it up front for its descriptor limit
+#      (events cost more per robot), events.note says so and it is not a
+#      failure,
 #   4. a separate, shorter fault run of the multi-process runtime (skipped
 #      with --no-fault): the stress scenario cut to F = max(TICKS/2, K+10)
 #      ticks, robot N/2 killed with SIGKILL when tick K = min(TICKS/4, 100)
@@ -744,6 +747,12 @@ for n in ns:
                 reasons.append(f"events run: {len(ert['failures'])} robots failed mid-run")
             if ev["notify_shortfalls"]:
                 reasons.append(f"events run: notify() missed listeners on {ev['notify_shortfalls']} ticks")
+        elif code is not None and "open files in the coordinator" in e:
+            # The coordinator refuses, up front, an N whose event
+            # listeners need more descriptors than its limit: a property
+            # of the fallback on this machine, not a failure of the run.
+            ev["note"] = "not run: " + e.strip().splitlines()[-1].removeprefix("Error: ")
+            log(f"N={n}: --wake events {ev['note']}")
         else:
             reasons.append("events run " + ("timed out" if code is None else f"exited {code}") + f": {e}")
         row["futex_gain_over_events"] = ratio(row["ticks_per_second"], ev["ticks_per_second"])
