@@ -88,8 +88,8 @@ impl Scenario {
                 [lo[0], lo[1], hi[0], hi[1]]
             })
             .collect();
-        let guide = (self.route.enabled && !self.obstacles.is_empty())
-            .then(std::sync::OnceLock::new);
+        let guide =
+            (self.route.enabled && !self.obstacles.is_empty()).then(std::sync::OnceLock::new);
         let model = Model {
             dt: self.dt,
             fpf,
