@@ -349,3 +349,26 @@ pub fn long_scenario(name: &str, ticks: u64) -> TempFile {
     std::fs::write(&path, out).expect("write scenario");
     path
 }
+
+/// The pids of the live robot-agent processes of run `rid` (by command
+/// line; zombies, which hold nothing, are left out).
+pub fn robot_pids(rid: &RunId) -> Vec<u32> {
+    let want = format!("--run-id\0{}\0", rid.as_str());
+    let zombie = |pid: u32| {
+        std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+            s.rsplit(')')
+                .next()
+                .is_some_and(|r| r.trim_start().starts_with('Z'))
+        })
+    };
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|&pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|c| {
+                let c = String::from_utf8_lossy(&c);
+                c.contains("robot-agent") && c.contains(&want)
+            }) && !zombie(pid)
+        })
+        .collect()
+}

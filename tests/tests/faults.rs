@@ -297,28 +297,6 @@ fn hanging_robot_misses_its_deadline_and_its_stale_report_is_refused() {
     assert_eq!(bad.code(), Some(7), "{bad}");
 }
 
-/// The robot processes of run `rid` that are still alive (by command line).
-fn robots_of(rid: &ipc_types::RunId) -> Vec<u32> {
-    let tag = format!("--run-id\0{}\0", rid.as_str());
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Some(pid) = e.file_name().to_str().and_then(|p| p.parse::<u32>().ok()) else {
-            continue;
-        };
-        let cmd = std::fs::read(e.path().join("cmdline")).unwrap_or_default();
-        let cmd = String::from_utf8_lossy(&cmd);
-        let zombie = std::fs::read_to_string(e.path().join("stat")).is_ok_and(|s| {
-            s.rsplit(')')
-                .next()
-                .is_some_and(|r| r.trim_start().starts_with('Z'))
-        });
-        if cmd.contains("robot-agent") && cmd.contains(&tag) && !zombie {
-            out.push(pid);
-        }
-    }
-    out
-}
-
 /// Robots the coordinator spawned wait for ticks without a timeout (their
 /// parent's death is signalled to them instead): SIGKILLed, the coordinator
 /// leaves none of them waiting, each notices within its 1 s timeout plus a
@@ -336,7 +314,7 @@ fn spawned_robots_stop_when_the_coordinator_dies() {
             .arg(&ready),
     );
     let end = Instant::now() + Duration::from_secs(60);
-    while robots_of(&rid).len() < 5 {
+    while robot_pids(&rid).len() < 5 {
         assert!(Instant::now() < end, "the robots did not start");
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -345,11 +323,11 @@ fn spawned_robots_stop_when_the_coordinator_dies() {
     signal(coord.id(), libc::SIGKILL);
     let killed_at = Instant::now();
     let _ = finish(coord, "coordinator".into(), Duration::from_secs(30));
-    while !robots_of(&rid).is_empty() {
+    while !robot_pids(&rid).is_empty() {
         assert!(
             killed_at.elapsed() < Duration::from_secs(10),
             "robots {:?} still run {:?} after the coordinator died",
-            robots_of(&rid),
+            robot_pids(&rid),
             killed_at.elapsed()
         );
         std::thread::sleep(Duration::from_millis(20));

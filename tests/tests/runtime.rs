@@ -300,21 +300,6 @@ fn a_routed_map_with_trail_guidance_matches_simulate_bit_for_bit() {
     assert_clean(&rid);
 }
 
-/// The pids of the live robot-agent processes of run `rid`.
-fn robot_pids(rid: &ipc_types::RunId) -> Vec<u32> {
-    let want = format!("--run-id\0{}\0", rid.as_str());
-    std::fs::read_dir("/proc")
-        .unwrap()
-        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
-        .filter(|pid| {
-            std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|c| {
-                let c = String::from_utf8_lossy(&c);
-                c.contains("robot-agent") && c.contains(&want)
-            })
-        })
-        .collect()
-}
-
 #[test]
 fn spawned_robots_do_not_inherit_the_coordinators_descriptors() {
     let out = temp_dir("fds");
