@@ -33,8 +33,9 @@ pub use names::{
 };
 pub use run::{
     effective_uid, foreign_entries, global_mgmt_path, list_run_leftovers, max_run_id_len,
-    node_builder, prepare_run, remove_dead_nodes, remove_run_leftovers, run_config, run_root_path,
-    shm_prefix, user_root, RunError, RunId, RunIdError, RUN_ID_MAX_LEN, SHM_DIR, USER_ROOT_PREFIX,
+    node_builder, node_builder_keeping, prepare_run, remove_dead_nodes, remove_run_leftovers,
+    run_config, run_root_path, shm_prefix, user_root, RunError, RunId, RunIdError, RUN_ID_MAX_LEN,
+    SHM_DIR, USER_ROOT_PREFIX,
 };
 pub use wire::{
     AnnounceHeader, Report, ReportHeader, ReportKind, RobotSlot, SlotStatus, SnapshotHeader,

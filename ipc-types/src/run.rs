@@ -472,6 +472,22 @@ pub fn node_builder(run: &RunId) -> Result<NodeBuilder, RunError> {
     Ok(NodeBuilder::new().config(&run_config(run)))
 }
 
+/// [`node_builder`] for a node whose subscribers keep at most `expired` connections to
+/// publishers that are gone while one of their samples is still held (iceoryx2's
+/// `subscriber_expired_connection_buffer`, 128 by default). Each subscriber allocates its
+/// connection table for every publisher it may have plus these, when it is created, so the
+/// default costs a robot whose subscribers have one publisher each a tenth of its start-up
+/// (docs/performance.md). Too few risks more: a connection that does not fit is dropped
+/// with its held sample still mapped.
+pub fn node_builder_keeping(run: &RunId, expired: usize) -> Result<NodeBuilder, RunError> {
+    prepare_run(run)?;
+    let mut cfg = run_config(run);
+    cfg.defaults
+        .publish_subscribe
+        .subscriber_expired_connection_buffer = expired;
+    Ok(NodeBuilder::new().config(&cfg))
+}
+
 /// Removes what the run's dead nodes (processes that died without
 /// cleaning up) left in shared memory; how many dead nodes there were.
 /// Does nothing unless [`user_root`] is this user's: the node files below a

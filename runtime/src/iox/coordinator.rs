@@ -25,9 +25,9 @@ use iceoryx2::sample::Sample;
 use ipc_types::common::process_alive;
 use ipc_types::wake::{WakeMode, WakePage};
 use ipc_types::{
-    announce_service, done_event, node_builder, remove_run_leftovers, report_service, run_config,
-    seqlock, snapshot_service, tick_event, AnnounceHeader, Report, ReportHeader, RobotSlot, RunId,
-    SnapshotHeader, PROTOCOL_VERSION,
+    announce_service, done_event, node_builder_keeping, remove_run_leftovers, report_service,
+    run_config, seqlock, snapshot_service, tick_event, AnnounceHeader, Report, ReportHeader,
+    RobotSlot, RunId, SnapshotHeader, PROTOCOL_VERSION,
 };
 use std::time::{Duration, Instant};
 
@@ -271,7 +271,11 @@ impl Iceoryx2Coordinator {
         wake: WakeMode,
         announcement: &Announcement,
     ) -> Result<Iceoryx2Coordinator, E> {
-        let node = node_builder(run)
+        // Slack for robots that rejoin while their dead incarnation is not yet cleaned up.
+        let nodes = 2 * capacity + 4;
+        // The report subscriber holds a sample of every robot process it
+        // knows (current and fresh): each may die while it is held.
+        let node = node_builder_keeping(run, nodes)
             .map_err(|e| E::Ipc {
                 what: "prepare the run's files",
                 detail: e.to_string(),
@@ -280,8 +284,6 @@ impl Iceoryx2Coordinator {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(E::ipc("create coordinator node"))?;
-        // Slack for robots that rejoin while their dead incarnation is not yet cleaned up.
-        let nodes = 2 * capacity + 4;
         // With the futex page the one snapshot sample stays in the
         // service's history, for robots that subscribe after it was sent.
         let history = usize::from(wake == WakeMode::Futex);

@@ -16,14 +16,19 @@ use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use ipc_types::common::process_alive;
 use ipc_types::wake::{WakeMode, WakePage, Woken};
 use ipc_types::{
-    announce_service, done_event, done_event_id, node_builder, report_service, run_config, seqlock,
-    snapshot_service, tick_event, AnnounceHeader, Report, ReportHeader, ReportKind, RobotSlot,
-    RunId, SnapshotHeader, PROTOCOL_VERSION,
+    announce_service, done_event, done_event_id, node_builder_keeping, report_service, run_config,
+    seqlock, snapshot_service, tick_event, AnnounceHeader, Report, ReportHeader, ReportKind,
+    RobotSlot, RunId, SnapshotHeader, PROTOCOL_VERSION,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use TransportError as E;
+
+/// Expired connections a robot's subscribers keep (see
+/// [`node_builder_keeping`]): each has one publisher, the coordinator, and
+/// borrows at most iceoryx2's default of 2 samples from it.
+const ROBOT_EXPIRED_CONNECTIONS: usize = 2;
 
 /// A robot process's node in a run, before it has its ports.
 pub struct RobotNode {
@@ -55,7 +60,7 @@ impl RobotNode {
     /// Creates robot `id`'s node in `run`, refusing an id another live
     /// process holds.
     pub fn create(run: &RunId, id: u32) -> Result<RobotNode, E> {
-        let node = node_builder(run)
+        let node = node_builder_keeping(run, ROBOT_EXPIRED_CONNECTIONS)
             .map_err(|e| E::Ipc {
                 what: "prepare the run's files",
                 detail: e.to_string(),
