@@ -25,5 +25,6 @@ pub mod run_metrics;
 pub mod runtime;
 pub mod session;
 pub mod signals;
+pub mod spawn;
 pub mod supervisor;
 pub mod sweep;

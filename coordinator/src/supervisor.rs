@@ -3,15 +3,16 @@
 
 use crate::exit;
 use crate::failure::Failure;
+use crate::spawn::{c_string, RobotProcess};
 use ipc_types::RunId;
 use std::collections::BTreeMap;
+use std::ffi::CString;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// The robot processes a run spawned (`--spawn`), by id.
 pub struct Supervisor {
-    children: BTreeMap<u32, Child>,
+    children: BTreeMap<u32, RobotProcess>,
     codes: BTreeMap<String, Option<i32>>,
     bin: PathBuf,
     run: RunId,
@@ -33,22 +34,21 @@ impl Supervisor {
 
     /// Starts (or starts again) the robot-agent of `id`.
     pub fn spawn_one(&mut self, id: u32) -> Result<(), Failure> {
+        // Close-on-exec too, for kernels where the child cannot drop the
+        // table (see `spawn`); one system call.
         mark_cloexec_from(3);
-        let child = Command::new(&self.bin)
-            .args(["--run-id", self.run.as_str(), "--id", &id.to_string()])
-            .args(&self.extra)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .spawn()
-            .map_err(|e| {
-                Failure::new(
-                    exit::INVALID_INPUT,
-                    anyhow::anyhow!(
-                        "cannot start {}: {e} (give --robot-bin)",
-                        self.bin.display()
-                    ),
-                )
-            })?;
+        let child = self
+            .argv(id)
+            .and_then(|(bin, args)| RobotProcess::spawn(&bin, &args));
+        let child = child.map_err(|e| {
+            Failure::new(
+                exit::INVALID_INPUT,
+                anyhow::anyhow!(
+                    "cannot start {}: {e} (give --robot-bin)",
+                    self.bin.display()
+                ),
+            )
+        })?;
         if let Some(mut old) = self.children.insert(id, child) {
             // A killed incarnation not reaped yet: reap it now (it is dead
             // or dying) so that it does not stay a zombie.
@@ -57,6 +57,21 @@ impl Supervisor {
             tracing::debug!(robot = id, ?code, "reaped the previous incarnation");
         }
         Ok(())
+    }
+
+    /// The program and the arguments of robot `id`.
+    fn argv(&self, id: u32) -> std::io::Result<(CString, Vec<CString>)> {
+        let bin = c_string("--robot-bin", self.bin.as_os_str())?;
+        let id = id.to_string();
+        let fixed = ["--run-id", self.run.as_str(), "--id", &id];
+        let args = fixed
+            .iter()
+            .copied()
+            .chain(self.extra.iter().map(String::as_str));
+        let args = args
+            .map(|a| c_string("argument", a.as_ref()))
+            .collect::<std::io::Result<_>>()?;
+        Ok((bin, args))
     }
 
     /// Sends SIGKILL to robot `id`.
@@ -105,9 +120,8 @@ impl Supervisor {
                 // Robots that did not see a stop snapshot (e.g. a failed
                 // join): SIGTERM, which they handle (exit 8), before SIGKILL.
                 termed = true;
-                for c in self.children.values() {
-                    // SAFETY: kill(2) on the pid of our own unreaped child.
-                    unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
+                for c in self.children.values_mut() {
+                    let _ = c.signal(libc::SIGTERM);
                 }
             }
             if Instant::now() >= end {
@@ -126,11 +140,11 @@ impl Supervisor {
 }
 
 /// Marks every descriptor from `first` on close-on-exec. iceoryx2 opens
-/// its shared-memory files without `O_CLOEXEC`, so without this every
-/// robot inherits the coordinator's descriptors at the moment of its
-/// spawn (about 2 per robot of the run: 166 per robot at N = 64, 2088 at
-/// N = 1024, 2 M in all), and each spawn copies that table. Done before
-/// every spawn, since iceoryx2 opens more as robots join.
+/// its shared-memory files without `O_CLOEXEC`; where a spawned child
+/// cannot drop the table it shares (kernels before 5.9, see `spawn`), it
+/// would otherwise inherit every descriptor the coordinator holds at that
+/// moment (about 3 per robot of the run). Done before every spawn, since
+/// iceoryx2 opens more as robots join.
 fn mark_cloexec_from(first: u32) {
     // SAFETY: close_range(2) with CLOSE_RANGE_CLOEXEC only sets a flag on
     // this process's descriptors; it closes nothing.
