@@ -429,6 +429,12 @@ fn announce(
         .max_nodes(nodes)
         .history_size(1)
         .subscriber_max_buffer_size(1)
+        // A robot receives the one sample and drops its subscriber. The
+        // data segment holds buffer + borrowed samples per subscriber, and
+        // each dropped subscriber's connection is cleared over all of
+        // them, so every sample per subscriber less is O(N) less work per
+        // robot that has read the announcement.
+        .subscriber_max_borrowed_samples(1)
         .enable_safe_overflow(true)
         // Open, not only create: robots of this run id started before this
         // coordinator may hold the announce service a SIGKILLed predecessor
