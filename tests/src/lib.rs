@@ -191,15 +191,58 @@ impl std::fmt::Display for Ran {
     }
 }
 
-/// Spawns `cmd` in its own process group with piped output.
+/// Spawns `cmd` in its own process group with piped output. If the test
+/// then panics, the group is killed: a failed assertion must not leave a
+/// coordinator and its robots running (and loading the machine) after the
+/// test process is gone.
 pub fn start(cmd: &mut Command) -> Child {
     use std::os::unix::process::CommandExt;
     cmd.stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .process_group(0);
-    cmd.spawn()
-        .unwrap_or_else(|e| panic!("cannot start {cmd:?}: {e}"))
+    let child = cmd
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {cmd:?}: {e}"));
+    groups::started(child.id());
+    child
+}
+
+/// The process groups [`start`] made, killed by a panic hook.
+mod groups {
+    use std::sync::{Mutex, Once};
+
+    static GROUPS: Mutex<Vec<u32>> = Mutex::new(Vec::new());
+    static HOOK: Once = Once::new();
+
+    /// Records the group led by `pid`, and installs the hook once.
+    pub fn started(pid: u32) {
+        HOOK.call_once(|| {
+            let previous = std::panic::take_hook();
+            std::panic::set_hook(Box::new(move |info| {
+                previous(info);
+                kill_all();
+            }));
+        });
+        GROUPS.lock().unwrap_or_else(|e| e.into_inner()).push(pid);
+    }
+
+    /// Forgets the group of `pid` (its leader was reaped: its id is free
+    /// again once the group is empty).
+    pub fn finished(pid: u32) {
+        GROUPS
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .retain(|&g| g != pid);
+    }
+
+    fn kill_all() {
+        let groups = std::mem::take(&mut *GROUPS.lock().unwrap_or_else(|e| e.into_inner()));
+        for g in groups {
+            // SAFETY: kill(2) of a process group this test started.
+            unsafe { libc::kill(-(g as libc::pid_t), libc::SIGKILL) };
+        }
+    }
 }
 
 /// Waits for a started child under a watchdog: after `timeout` its whole
@@ -212,6 +255,7 @@ pub fn finish(child: Child, cmd: String, timeout: Duration) -> Ran {
     });
     match rx.recv_timeout(timeout) {
         Ok(out) => {
+            groups::finished(pid as u32);
             let out = out.expect("wait");
             Ran {
                 cmd,
@@ -371,4 +415,19 @@ pub fn robot_pids(rid: &RunId) -> Vec<u32> {
             }) && !zombie(pid)
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::process::ExitStatusExt;
+
+    #[test]
+    fn a_panicking_test_kills_the_process_groups_it_started() {
+        let mut child = start(Command::new("sleep").arg("30"));
+        let caught = std::panic::catch_unwind(|| panic!("a failed assertion, on purpose"));
+        assert!(caught.is_err());
+        let status = child.wait().expect("wait");
+        assert_eq!(status.signal(), Some(libc::SIGKILL), "{status:?}");
+    }
 }
