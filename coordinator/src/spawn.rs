@@ -37,26 +37,23 @@ struct ChildContext {
 /// The child's stack: it runs only until its `execve`.
 const CHILD_STACK: usize = 64 * 1024;
 
-extern "C" {
-    static environ: *const *const libc::c_char;
-}
-
 impl RobotProcess {
     /// Starts `program` with `args` (not including `argv[0]`, which is
-    /// `program`), stdin and stdout on `/dev/null`, stderr inherited, an
-    /// empty signal mask and default signal dispositions, and only
-    /// descriptors 0 to 2 open.
-    pub fn spawn(program: &CStr, args: &[CString]) -> io::Result<RobotProcess> {
+    /// `program`) and the environment `env` (`NAME=value` entries, see
+    /// [`environment`]), stdin and stdout on `/dev/null`, stderr
+    /// inherited, an empty signal mask and default signal dispositions,
+    /// and only descriptors 0 to 2 open.
+    pub fn spawn(program: &CStr, args: &[CString], env: &[CString]) -> io::Result<RobotProcess> {
         let mut argv: Vec<*const libc::c_char> = Vec::with_capacity(args.len() + 2);
         argv.push(program.as_ptr());
         argv.extend(args.iter().map(|a| a.as_ptr()));
         argv.push(std::ptr::null());
+        let mut envp: Vec<*const libc::c_char> = env.iter().map(|e| e.as_ptr()).collect();
+        envp.push(std::ptr::null());
         let mut ctx = ChildContext {
             program: program.as_ptr(),
             argv: argv.as_ptr(),
-            // SAFETY: reading the process's environment pointer; nothing
-            // here changes the environment while the child uses it.
-            envp: unsafe { environ },
+            envp: envp.as_ptr(),
             error: 0,
         };
         let mut stack = vec![0u8; CHILD_STACK];
@@ -277,7 +274,23 @@ unsafe fn child_failed(ctx: &mut ChildContext) -> libc::c_int {
     }
 }
 
-/// `path` as a C string, or an error naming it.
+/// This process's environment as `NAME=value` entries for
+/// [`RobotProcess::spawn`]: a copy, read under the standard library's
+/// environment lock (the live `environ` array may be reallocated by a
+/// `setenv` in another thread while a child still reads it).
+pub fn environment() -> Vec<CString> {
+    use std::os::unix::ffi::OsStrExt;
+    std::env::vars_os()
+        .filter_map(|(k, v)| {
+            let mut e = k.as_bytes().to_vec();
+            e.push(b'=');
+            e.extend_from_slice(v.as_bytes());
+            CString::new(e).ok()
+        })
+        .collect()
+}
+
+/// `s` as a C string, or an error naming it as `what`.
 pub fn c_string(what: &str, s: &std::ffi::OsStr) -> io::Result<CString> {
     use std::os::unix::ffi::OsStrExt;
     CString::new(s.as_bytes()).map_err(|_| {
@@ -288,12 +301,18 @@ pub fn c_string(what: &str, s: &std::ffi::OsStr) -> io::Result<CString> {
     })
 }
 
+/// Serialises the tests that depend on the close-on-exec flags of this
+/// process's descriptors (`cargo test` runs them as threads).
+#[cfg(test)]
+pub(crate) static DESCRIPTOR_TESTS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn sh(script: &str) -> io::Result<RobotProcess> {
-        RobotProcess::spawn(c"/bin/sh", &[c"-c".into(), CString::new(script).unwrap()])
+        let args = [c"-c".into(), CString::new(script).unwrap()];
+        RobotProcess::spawn(c"/bin/sh", &args, &environment())
     }
 
     fn identity(fd: i32) -> (u64, u64) {
@@ -315,15 +334,33 @@ mod tests {
     }
 
     #[test]
-    fn no_descriptor_of_the_parent_reaches_the_child() {
+    fn no_descriptor_of_the_parent_reaches_the_child_and_the_parent_keeps_it() {
+        // Not while another test marks every descriptor close-on-exec.
+        let _one = DESCRIPTOR_TESTS.lock().unwrap_or_else(|e| e.into_inner());
         // SAFETY: open(2) without O_CLOEXEC, closed below.
         let fd = unsafe { libc::open(c"/dev/null".as_ptr(), libc::O_RDONLY) };
         assert!(fd > 2);
         let mut p = sh(&format!("test ! -e /proc/self/fd/{fd}")).unwrap();
         let code = p.wait().unwrap().code();
-        // SAFETY: closing the descriptor opened above.
-        unsafe { libc::close(fd) };
+        // SAFETY: F_GETFD and close(2) on the descriptor opened above.
+        let (kept, inheritable) = unsafe {
+            let flags = libc::fcntl(fd, libc::F_GETFD);
+            libc::close(fd);
+            (flags >= 0, flags & libc::FD_CLOEXEC == 0)
+        };
+        assert!(kept, "the spawn closed the parent's descriptor {fd}");
+        assert!(inheritable, "the test needs an inheritable descriptor");
         assert_eq!(code, Some(0), "descriptor {fd} was inherited");
+    }
+
+    #[test]
+    fn the_child_starts_with_no_signal_blocked_and_sigpipe_at_its_default() {
+        // The test binary ignores SIGPIPE (Rust's runtime) and the spawn
+        // blocks every signal around the clone.
+        let script = "b=$(awk '/^SigBlk/{print $2}' /proc/$$/status); \
+                      i=$(awk '/^SigIgn/{print $2}' /proc/$$/status); \
+                      [ $((0x$b)) -eq 0 ] && [ $((0x$i & 0x1000)) -eq 0 ]";
+        assert_eq!(sh(script).unwrap().wait().unwrap().code(), Some(0));
     }
 
     #[test]
@@ -348,13 +385,13 @@ mod tests {
 
     #[test]
     fn a_missing_program_is_an_error() {
-        let e = RobotProcess::spawn(c"/nonexistent/robot-agent", &[]).unwrap_err();
+        let e = RobotProcess::spawn(c"/nonexistent/robot-agent", &[], &[]).unwrap_err();
         assert_eq!(e.raw_os_error(), Some(libc::ENOENT));
     }
 
     #[test]
     fn a_killed_child_has_no_exit_code() {
-        let mut p = sh("sleep 30").unwrap();
+        let mut p = sh("exec sleep 30").unwrap();
         p.kill().unwrap();
         let s = p.wait().unwrap();
         assert_eq!((s.code(), s.signal()), (None, Some(libc::SIGKILL)));

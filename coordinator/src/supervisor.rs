@@ -18,6 +18,8 @@ pub struct Supervisor {
     run: RunId,
     /// Arguments every robot gets after its run id and id (the transport's).
     extra: Vec<String>,
+    /// The environment robots start with: the coordinator's at the start.
+    env: Vec<CString>,
 }
 
 impl Supervisor {
@@ -29,6 +31,7 @@ impl Supervisor {
             bin: bin.to_owned(),
             run: run.clone(),
             extra,
+            env: crate::spawn::environment(),
         }
     }
 
@@ -39,7 +42,7 @@ impl Supervisor {
         mark_cloexec_from(3);
         let child = self
             .argv(id)
-            .and_then(|(bin, args)| RobotProcess::spawn(&bin, &args));
+            .and_then(|(bin, args)| RobotProcess::spawn(&bin, &args, &self.env));
         let child = child.map_err(|e| {
             Failure::new(
                 exit::INVALID_INPUT,
@@ -190,6 +193,9 @@ mod tests {
 
     #[test]
     fn descriptors_opened_without_cloexec_are_not_inherited() {
+        let _one = crate::spawn::DESCRIPTOR_TESTS
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
         // SAFETY: open(2) of /dev/null without O_CLOEXEC, closed below.
         let fd = unsafe { libc::open(c"/dev/null".as_ptr(), libc::O_RDONLY) };
         assert!(fd >= 3);

@@ -208,11 +208,15 @@ pub fn start(cmd: &mut Command) -> Child {
     child
 }
 
-/// The process groups [`start`] made, killed by a panic hook.
+/// The process groups [`start`] made, by the thread that made them: a
+/// panic hook kills the panicking thread's (`cargo test` runs a binary's
+/// tests as threads of one process, and one test's failure must not kill
+/// its neighbours' processes).
 mod groups {
     use std::sync::{Mutex, Once};
+    use std::thread::ThreadId;
 
-    static GROUPS: Mutex<Vec<u32>> = Mutex::new(Vec::new());
+    static GROUPS: Mutex<Vec<(ThreadId, u32)>> = Mutex::new(Vec::new());
     static HOOK: Once = Once::new();
 
     /// Records the group led by `pid`, and installs the hook once.
@@ -221,26 +225,51 @@ mod groups {
             let previous = std::panic::take_hook();
             std::panic::set_hook(Box::new(move |info| {
                 previous(info);
-                kill_all();
+                kill_mine();
             }));
         });
-        GROUPS.lock().unwrap_or_else(|e| e.into_inner()).push(pid);
+        let me = std::thread::current().id();
+        GROUPS
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push((me, pid));
     }
 
-    /// Forgets the group of `pid` (its leader was reaped: its id is free
-    /// again once the group is empty).
+    /// Forgets the group of `pid`, whose leader is being reaped.
     pub fn finished(pid: u32) {
         GROUPS
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .retain(|&g| g != pid);
+            .retain(|&(_, g)| g != pid);
     }
 
-    fn kill_all() {
-        let groups = std::mem::take(&mut *GROUPS.lock().unwrap_or_else(|e| e.into_inner()));
-        for g in groups {
-            // SAFETY: kill(2) of a process group this test started.
+    fn kill_mine() {
+        let me = std::thread::current().id();
+        let mine: Vec<u32> = {
+            let mut all = GROUPS.lock().unwrap_or_else(|e| e.into_inner());
+            let mine = all
+                .iter()
+                .filter(|(t, _)| *t == me)
+                .map(|&(_, g)| g)
+                .collect();
+            all.retain(|(t, _)| *t != me);
+            mine
+        };
+        // Only a leader that is still our unreaped child: a test that
+        // reaped it by hand left its number free for anyone to reuse.
+        for g in mine.into_iter().filter(|&g| unreaped_child(g)) {
+            // SAFETY: kill(2) of the group our unreaped child leads.
             unsafe { libc::kill(-(g as libc::pid_t), libc::SIGKILL) };
+        }
+    }
+
+    fn unreaped_child(pid: u32) -> bool {
+        // SAFETY: waitid(2) with WNOWAIT only asks; a zeroed siginfo_t
+        // is a valid output buffer.
+        unsafe {
+            let mut info: libc::siginfo_t = std::mem::zeroed();
+            let flags = libc::WEXITED | libc::WNOHANG | libc::WNOWAIT;
+            libc::waitid(libc::P_PID, pid as libc::id_t, &mut info, flags) == 0
         }
     }
 }
@@ -269,6 +298,7 @@ pub fn finish(child: Child, cmd: String, timeout: Duration) -> Ran {
             unsafe {
                 libc::kill(-pid, libc::SIGKILL);
             }
+            groups::finished(pid as u32);
             let out = rx
                 .recv_timeout(Duration::from_secs(10))
                 .ok()
