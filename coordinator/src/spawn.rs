@@ -86,11 +86,6 @@ impl RobotProcess {
         Ok(RobotProcess { pid, status: None })
     }
 
-    /// The process id.
-    pub fn id(&self) -> u32 {
-        self.pid as u32
-    }
-
     /// Sends SIGKILL, unless the process is already reaped.
     pub fn kill(&mut self) -> io::Result<()> {
         self.signal(libc::SIGKILL)

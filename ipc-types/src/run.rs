@@ -468,8 +468,12 @@ pub fn prepare_run(run: &RunId) -> Result<(), RunError> {
 /// [`prepare_run`], then `NodeBuilder::new().config(&run_config(run))` — add `.name(..)` /
 /// `.signal_handling_mode(..)` and `.create::<ipc::Service>()`.
 pub fn node_builder(run: &RunId) -> Result<NodeBuilder, RunError> {
+    builder_with(run, run_config(run))
+}
+
+fn builder_with(run: &RunId, cfg: Config) -> Result<NodeBuilder, RunError> {
     prepare_run(run)?;
-    Ok(NodeBuilder::new().config(&run_config(run)))
+    Ok(NodeBuilder::new().config(&cfg))
 }
 
 /// [`node_builder`] for a node whose subscribers keep at most `expired` connections to
@@ -480,12 +484,11 @@ pub fn node_builder(run: &RunId) -> Result<NodeBuilder, RunError> {
 /// (docs/performance.md). Too few risks more: a connection that does not fit is dropped
 /// with its held sample still mapped.
 pub fn node_builder_keeping(run: &RunId, expired: usize) -> Result<NodeBuilder, RunError> {
-    prepare_run(run)?;
     let mut cfg = run_config(run);
     cfg.defaults
         .publish_subscribe
         .subscriber_expired_connection_buffer = expired;
-    Ok(NodeBuilder::new().config(&cfg))
+    builder_with(run, cfg)
 }
 
 /// Removes what the run's dead nodes (processes that died without
