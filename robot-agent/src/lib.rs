@@ -468,7 +468,13 @@ impl LoopState {
             // The slot still shows an earlier incarnation: not admitted yet.
             Some(_) if !member && !self.was_member => return Ok(Turn::Skip),
             Some(_) if !member => return Err(AgentError::Removed(me.id)),
-            Some(_) => self.was_member = true,
+            Some(_) if !self.was_member => {
+                // The coordinator's side of the handshake: only from here
+                // on does a death of this process count as a member's.
+                tracing::info!(robot = me.id, tick = h.tick, "admitted");
+                self.was_member = true;
+            }
+            Some(_) => {}
         }
         Ok(match snap.step(model, me.id as usize, &mut self.near) {
             Some(step) => Turn::Step(h.tick, step),

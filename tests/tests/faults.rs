@@ -128,11 +128,13 @@ fn a_robot_killed_three_times_rejoins_each_time() {
 }
 
 /// A robot id rejoins after any number of crashes: 20 processes of robot 1
-/// are SIGKILLed, each once it had joined (more than the report service's
-/// slack of publishers, so the dead ones' ports must be freed for the next),
-/// and the 21st joins, runs, and ends with the run. (`--restart` plans stop
-/// at 15 restarts per robot, so the processes are started and killed from
-/// outside here.)
+/// are SIGKILLed (more than the report service's slack of publishers, so
+/// the dead ones' ports must be freed for the next), and the 21st joins,
+/// runs, and ends with the run. Each is killed once it is admitted, not
+/// once its hello is out: a process killed while its hello waits behind
+/// its predecessor's removal may never be seen, and then it neither
+/// rejoins nor fails. (`--restart` plans stop at 15 restarts per robot, so
+/// the processes are started and killed from outside here.)
 #[test]
 fn a_robot_id_rejoins_after_twenty_crashes() {
     let sc = long_scenario("self_organize_5.toml", 10_000_000);
@@ -152,13 +154,16 @@ fn a_robot_id_rejoins_after_twenty_crashes() {
             .spawn()
             .unwrap()
     };
-    let joined = |c: &mut Child, log: &Path, k: usize| {
+    let admitted = |c: &mut Child, log: &Path, k: usize| {
         let end = Instant::now() + Duration::from_secs(30);
         while !std::fs::read_to_string(log)
             .unwrap_or_default()
-            .contains("joined")
+            .contains("admitted")
         {
-            assert!(Instant::now() < end, "process {k} of robot 1 did not join");
+            assert!(
+                Instant::now() < end,
+                "process {k} of robot 1 was not admitted"
+            );
             assert!(
                 c.try_wait().unwrap().is_none(),
                 "process {k} of robot 1 exited: {}",
@@ -170,13 +175,13 @@ fn a_robot_id_rejoins_after_twenty_crashes() {
     for k in 0..20 {
         let log = out.join(format!("robot-1-{k}.log"));
         let mut c = robot_one(&log);
-        joined(&mut c, &log, k);
+        admitted(&mut c, &log, k);
         c.kill().unwrap();
         c.wait().unwrap();
     }
     let last = out.join("robot-1-20.log");
     let mut c = robot_one(&last);
-    joined(&mut c, &last, 20);
+    admitted(&mut c, &last, 20);
     // It is a member again: it steps until the run ends on SIGINT.
     std::thread::sleep(Duration::from_millis(500));
     assert!(c.try_wait().unwrap().is_none(), "the 21st process exited");
