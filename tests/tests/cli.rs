@@ -2,7 +2,7 @@
 
 use e2e_tests::*;
 use std::process::Command;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(60);
 
@@ -273,7 +273,23 @@ fn sigkill_mid_run_leaves_a_readable_checkpoint() {
             .arg(&out)
             .args(["--quiet", "--max-output-gb", "100"]),
     );
-    std::thread::sleep(Duration::from_millis(1500));
+    // Killed once a checkpoint with ticks in it (due 1 s after the start)
+    // is out, not after a fixed time: on a loaded machine the start alone
+    // can take most of a second.
+    let end = Instant::now() + T;
+    let ticked = || {
+        let text = std::fs::read_to_string(out.join("metrics.json")).unwrap_or_default();
+        serde_json::from_str::<serde_json::Value>(&text)
+            .is_ok_and(|m| m["ticks"].as_u64().is_some_and(|t| t > 0))
+    };
+    while !ticked() {
+        assert!(
+            Instant::now() < end,
+            "no checkpoint with ticks within {T:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
     signal(child.id(), libc::SIGKILL);
     let r = finish(child, "simulate (killed)".into(), T);
     assert_eq!(r.status.code(), None, "{r}");
