@@ -15,7 +15,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the wire protocol defined in this module. Bump on any layout or semantic change.
 /// Every header/report carries it in its `protocol_version` field.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// How many points of the virtual agent's trail (the route points it has
 /// passed, newest last) a snapshot carries; equals `formation::agent::TRAIL_LEN`
@@ -148,7 +148,7 @@ impl From<ReportKind> for u32 {
 /// 80 `va_vel`, 96 `deadline_ms`, 100 `ordered`, 104 `trail`, 232 `trail_len`,
 /// 236 `check`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v5::SnapshotHeader")]
+#[type_name("fpf::v6::SnapshotHeader")]
 #[repr(C)]
 pub struct SnapshotHeader {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -225,12 +225,16 @@ impl SnapshotHeader {
 
 /// One element of the snapshot payload slice; index = robot id.
 ///
-/// Layout (64 bytes, one cache line, align 8, no implicit padding): offsets 0 `id`,
+/// Layout (64 bytes, one cache line, align 64, no implicit padding): offsets 0 `id`,
 /// 4 `status`, 8 `incarnation`, 16 `pos`, 32 `vel`, 48 `order`, 52 `order_cell`,
-/// 60 `follow`.
+/// 60 `follow`. The alignment makes iceoryx2 place the payload on a line
+/// boundary: at align 8 it began 40 bytes into a line, so every slot a
+/// robot read (its own, each neighbour's, each step of the binary search
+/// over the grid order) was two cold cache lines instead of one.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v5::RobotSlot")]
+#[type_name("fpf::v6::RobotSlot")]
 #[repr(C)]
+#[repr(align(64))]
 pub struct RobotSlot {
     /// Robot id (equals the slot index).
     pub id: u32,
@@ -279,7 +283,7 @@ impl RobotSlot {
 /// 8 `robot`, 12 `pid`, 16 `tick`, 24 `incarnation`, 32 `scenario_hash`, 64 `pos`, 80 `vel`,
 /// 96 `flags`, 100 `_reserved`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v5::Report")]
+#[type_name("fpf::v6::Report")]
 #[repr(C)]
 pub struct Report {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -343,7 +347,7 @@ impl Report {
 /// Layout (16 bytes, align 4, no implicit padding): offsets 0 `seq`,
 /// 4 `robot`, 8 `pid`, 12 `_reserved`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v5::ReportHeader")]
+#[type_name("fpf::v6::ReportHeader")]
 #[repr(C)]
 pub struct ReportHeader {
     /// The sequence lock's word: odd while the report is rewritten,
@@ -384,7 +388,7 @@ impl ReportHeader {
 /// Layout (56 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4
 /// `coordinator_pid`, 8 `wake`, 12 `_reserved`, 16 `scenario_hash`, 48 `len`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v5::AnnounceHeader")]
+#[type_name("fpf::v6::AnnounceHeader")]
 #[repr(C)]
 pub struct AnnounceHeader {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -427,6 +431,7 @@ mod tests {
         assert_eq!(offset_of!(SnapshotHeader, va_pos), 64);
         assert_eq!(offset_of!(SnapshotHeader, ordered), 100);
         assert_eq!(size_of::<RobotSlot>(), 64);
+        assert_eq!(align_of::<RobotSlot>(), 64);
         assert_eq!(offset_of!(RobotSlot, order_cell), 52);
         assert_eq!(offset_of!(RobotSlot, order), 48);
         assert_eq!(offset_of!(RobotSlot, vel), 32);
@@ -462,17 +467,17 @@ mod tests {
         unsafe {
             assert_eq!(
                 <SnapshotHeader as ZeroCopySend>::type_name(),
-                "fpf::v5::SnapshotHeader"
+                "fpf::v6::SnapshotHeader"
             );
             assert!(<SnapshotHeader as ZeroCopySend>::type_name().starts_with(&v));
             assert_eq!(
                 <RobotSlot as ZeroCopySend>::type_name(),
-                "fpf::v5::RobotSlot"
+                "fpf::v6::RobotSlot"
             );
-            assert_eq!(<Report as ZeroCopySend>::type_name(), "fpf::v5::Report");
+            assert_eq!(<Report as ZeroCopySend>::type_name(), "fpf::v6::Report");
             assert_eq!(
                 <AnnounceHeader as ZeroCopySend>::type_name(),
-                "fpf::v5::AnnounceHeader"
+                "fpf::v6::AnnounceHeader"
             );
         }
     }

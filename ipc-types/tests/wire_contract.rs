@@ -52,7 +52,18 @@ const PINNED: &[(u32, &[Pinned])] = &[
         5,
         &[HEADER_V3, SLOT_V2, REPORT_V2, REPORT_HEADER_V5, ANNOUNCE_V2],
     ),
+    // 6: a slot is aligned to its cache line, so the snapshot's payload
+    // starts on one.
+    (
+        6,
+        &[HEADER_V3, SLOT_V6, REPORT_V2, REPORT_HEADER_V5, ANNOUNCE_V2],
+    ),
 ];
+
+const SLOT_V6: Pinned = Pinned {
+    align: 64,
+    ..SLOT_V2
+};
 
 const REPORT_HEADER_V5: Pinned = Pinned {
     name: "ReportHeader",

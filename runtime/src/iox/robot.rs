@@ -319,6 +319,43 @@ impl ReportOut {
     }
 }
 
+/// The snapshot sample a robot holds for the run, and where its header and
+/// slots are. The addresses are taken once: iceoryx2's slice `Deref` locks
+/// the subscriber's shared state and reads its receiver at every call, and
+/// those cache lines are cold again at each tick, once every other robot
+/// has run (at N = 256 that lock was a third of the tick loop's own
+/// samples).
+struct Held {
+    header: *const SnapshotHeader,
+    slots: *const [RobotSlot],
+    /// Keeps the chunk mapped and owned by this subscriber.
+    _sample: Sample<ipc::Service, [RobotSlot], SnapshotHeader>,
+}
+
+impl Held {
+    fn new(sample: Sample<ipc::Service, [RobotSlot], SnapshotHeader>) -> Held {
+        Held {
+            header: sample.user_header(),
+            slots: sample.payload(),
+            _sample: sample,
+        }
+    }
+
+    /// The snapshot, in place.
+    #[inline]
+    fn view(&self) -> WireSnapshot<'_> {
+        // SAFETY: both point into the chunk `_sample` keeps mapped while
+        // `self` lives; the chunk's size does not change. The coordinator
+        // rewrites it under the sequence lock, which the caller checks.
+        unsafe {
+            WireSnapshot {
+                header: &*self.header,
+                slots: &*self.slots,
+            }
+        }
+    }
+}
+
 /// How this robot learns that a new snapshot is out.
 enum TickSource {
     /// The run's futex page.
@@ -339,7 +376,7 @@ pub struct Iceoryx2Robot {
     /// With the futex page: the one snapshot sample, received once and
     /// read in place at every tick (`ipc_types::wake`, *The snapshot in
     /// place*).
-    held: Option<Sample<ipc::Service, [RobotSlot], SnapshotHeader>>,
+    held: Option<Held>,
     /// The tick sequence value of the last in-place read.
     read_seq: u32,
     /// This robot's parent is the coordinator and its death is signalled
@@ -403,22 +440,20 @@ impl RobotLink for Iceoryx2Robot {
                 self.held = self
                     .snap_sub
                     .receive()
-                    .map_err(E::ipc("receive snapshot"))?;
+                    .map_err(E::ipc("receive snapshot"))?
+                    .map(Held::new);
             } else if self.read_seq == self.seen_seq {
                 // No broadcast since the last read: no new snapshot.
                 return Ok(None);
             }
-            let Some(sample) = &self.held else {
+            let Some(held) = &self.held else {
                 return Ok(None);
             };
             self.read_seq = self.seen_seq;
             let Some(g) = w.snapshot_generation() else {
                 return Ok(None);
             };
-            let r = f(WireSnapshot {
-                header: sample.user_header(),
-                slots: sample.payload(),
-            });
+            let r = f(held.view());
             // A read that overlapped a rewrite (this robot is late) is
             // dropped: what it saw may mix two snapshots.
             return Ok(w.snapshot_unchanged(g).then_some(r));
