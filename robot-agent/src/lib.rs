@@ -333,6 +333,11 @@ impl<L: RobotLink> Robot<L> {
     }
 
     /// The tick loop: wait, read the newest snapshot, step, report.
+    ///
+    /// Not inlined into the start-up code: there its locals were spread
+    /// over a 12 KB frame, three stack pages whose lines are cold again at
+    /// every tick once the other robots have run.
+    #[inline(never)]
     fn run(&mut self, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
         let cycle = self.coordinator_timeout.min(Duration::from_millis(100));
         let mut state = LoopState::default();
@@ -393,7 +398,11 @@ impl<L: RobotLink> Robot<L> {
     }
 
     /// No snapshot came: after the coordinator timeout, check that the
-    /// coordinator is alive, and brake to a stop if it is not.
+    /// coordinator is alive, and brake to a stop if it is not. Out of line,
+    /// like the termination check: their locals would spread the tick
+    /// loop's frame.
+    #[cold]
+    #[inline(never)]
     fn on_idle(&mut self, state: &mut LoopState) -> Result<(), AgentError> {
         // The clock is read only while idle: a clock read per tick showed
         // up at 10 % of a robot's time at N = 256.

@@ -473,10 +473,14 @@ impl RobotLink for Iceoryx2Robot {
         })))
     }
 
+    // Out of line: iceoryx2's wait keeps large locals, which inlined
+    // spread the robot's tick loop over several stack pages.
+    #[inline(never)]
     fn terminated(&self) -> bool {
         self.node.node.wait(Duration::ZERO).is_err()
     }
 
+    #[inline(never)]
     fn coordinator_alive(&self) -> bool {
         process_alive(self.coordinator_pid) || coordinator_alive(&self.node.run)
     }
