@@ -228,9 +228,10 @@ impl SnapshotHeader {
 /// Layout (64 bytes, one cache line, align 64, no implicit padding): offsets 0 `id`,
 /// 4 `status`, 8 `incarnation`, 16 `pos`, 32 `vel`, 48 `order`, 52 `order_cell`,
 /// 60 `follow`. The alignment makes iceoryx2 place the payload on a line
-/// boundary: at align 8 it began 40 bytes into a line, so every slot a
-/// robot read (its own, each neighbour's, each step of the binary search
-/// over the grid order) was two cold cache lines instead of one.
+/// boundary: at align 8 it would start 40 bytes into a line (after
+/// iceoryx2's chunk header and the [`SnapshotHeader`]), and every slot a
+/// robot reads (its own, each neighbour's, each step of the binary search
+/// over the grid order) would be two cold cache lines instead of one.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("fpf::v6::RobotSlot")]
 #[repr(C)]

@@ -334,9 +334,9 @@ impl<L: RobotLink> Robot<L> {
 
     /// The tick loop: wait, read the newest snapshot, step, report.
     ///
-    /// Not inlined into the start-up code: there its locals were spread
-    /// over a 12 KB frame, three stack pages whose lines are cold again at
-    /// every tick once the other robots have run.
+    /// Not inlined into the start-up code: inlined, its locals would share
+    /// start-up's 18 KB frame, several stack pages whose lines are cold
+    /// again at every tick once the other robots have run.
     #[inline(never)]
     fn run(&mut self, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
         let cycle = self.coordinator_timeout.min(Duration::from_millis(100));
@@ -381,6 +381,11 @@ impl<L: RobotLink> Robot<L> {
         hook: &mut Hook<'_>,
         state: &mut LoopState,
     ) -> Result<(), AgentError> {
+        if state.steps == 0 {
+            // The coordinator's side of the handshake, seen in a whole
+            // snapshot: from here on a death of this process is a member's.
+            tracing::info!(robot = self.me.id, tick, "admitted");
+        }
         state.last_state = Some(step.state);
         let mut r = self.me.report(ReportKind::Step, tick + 1, Some(step.state));
         r.flags = step.flags;
@@ -477,13 +482,7 @@ impl LoopState {
             // The slot still shows an earlier incarnation: not admitted yet.
             Some(_) if !member && !self.was_member => return Ok(Turn::Skip),
             Some(_) if !member => return Err(AgentError::Removed(me.id)),
-            Some(_) if !self.was_member => {
-                // The coordinator's side of the handshake: only from here
-                // on does a death of this process count as a member's.
-                tracing::info!(robot = me.id, tick = h.tick, "admitted");
-                self.was_member = true;
-            }
-            Some(_) => {}
+            Some(_) => self.was_member = true,
         }
         Ok(match snap.step(model, me.id as usize, &mut self.near) {
             Some(step) => Turn::Step(h.tick, step),

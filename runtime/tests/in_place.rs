@@ -79,22 +79,14 @@ fn robots_read_the_rewritten_sample_and_drop_a_read_that_overlaps_a_rewrite() {
     c.prepare_ticks();
     publish(&mut c, 1);
     c.wake().expect("wake");
-    assert_eq!(next_tick(&mut a), Some(1), "the first tick's sample");
-
-    // Each slot is one cache line of the shared sample, not two.
-    let line = |p: *const ipc_types::RobotSlot| p as usize % 64;
+    // The first tick's sample, whose slots each fill one cache line of it,
+    // not two.
     assert_eq!(
-        a.latest(|s| line(s.slots.as_ptr())).expect("latest"),
-        None,
-        "no new tick"
+        a.wait_tick(Duration::from_secs(5)).expect("wait"),
+        TickWait::Tick
     );
-    publish(&mut c, 1);
-    c.wake().expect("wake");
-    a.wait_tick(Duration::from_secs(5)).expect("wait");
-    assert_eq!(
-        a.latest(|s| line(s.slots.as_ptr())).expect("latest"),
-        Some(0)
-    );
+    let first = a.latest(|s| (s.header.tick, s.slots.as_ptr() as usize % 64));
+    assert_eq!(first.expect("latest"), Some((1, 0)));
 
     // No broadcast since: no new snapshot, though the sample is still there.
     assert_eq!(a.latest(|s| s.header.tick).expect("latest"), None);

@@ -296,6 +296,8 @@ fn sigkill_mid_run_leaves_a_readable_checkpoint() {
     let m = metrics(&out);
     assert_eq!(m["complete"], false, "{m:#}");
     assert_eq!(m["stop_reason"], "running");
+    // The kill lands between two checkpoints (1 s apart), so this checks
+    // the last whole one, not a write cut short.
     let ticks = m["ticks"].as_u64().unwrap();
     assert!(ticks > 0, "{m:#}");
     assert_eq!(m["robots"], 5);

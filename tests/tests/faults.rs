@@ -195,7 +195,10 @@ fn a_robot_id_rejoins_after_twenty_crashes() {
         finish(o, format!("robot {i}"), Duration::from_secs(60)).expect_code(0);
     }
     let said = std::fs::read_to_string(&last).unwrap();
-    assert!(said.contains("joined"), "{said}");
+    assert!(
+        said.contains("joined") && said.contains("admitted"),
+        "{said}"
+    );
     assert_clean(&rid);
 }
 

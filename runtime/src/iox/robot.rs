@@ -320,11 +320,10 @@ impl ReportOut {
 }
 
 /// The snapshot sample a robot holds for the run, and where its header and
-/// slots are. The addresses are taken once: iceoryx2's slice `Deref` locks
-/// the subscriber's shared state and reads its receiver at every call, and
-/// those cache lines are cold again at each tick, once every other robot
-/// has run (at N = 256 that lock was a third of the tick loop's own
-/// samples).
+/// slots are. The addresses are taken once: iceoryx2's slice `Deref` clones
+/// the subscriber state's `Rc` and reads its receiver and the chunk header
+/// at every call, lines that are cold again at each tick once every other
+/// robot has run.
 struct Held {
     header: *const SnapshotHeader,
     slots: *const [RobotSlot],
@@ -344,9 +343,13 @@ impl Held {
     /// The snapshot, in place.
     #[inline]
     fn view(&self) -> WireSnapshot<'_> {
-        // SAFETY: both point into the chunk `_sample` keeps mapped while
-        // `self` lives; the chunk's size does not change. The coordinator
-        // rewrites it under the sequence lock, which the caller checks.
+        // SAFETY: the chunk stays mapped while `_sample` lives: the sample
+        // holds the subscriber state that owns the mapping, and iceoryx2
+        // keeps a connection with a borrowed sample among its expired ones
+        // instead of unmapping it. Its length is the chunk header's, set at
+        // the loan and kept by every in-place rewrite. The coordinator
+        // writes the chunk while these references live: a torn read is a
+        // race the caller detects with the sequence lock and drops.
         unsafe {
             WireSnapshot {
                 header: &*self.header,
@@ -480,7 +483,6 @@ impl RobotLink for Iceoryx2Robot {
         self.node.node.wait(Duration::ZERO).is_err()
     }
 
-    #[inline(never)]
     fn coordinator_alive(&self) -> bool {
         process_alive(self.coordinator_pid) || coordinator_alive(&self.node.run)
     }
