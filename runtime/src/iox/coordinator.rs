@@ -76,27 +76,46 @@ struct Reports {
 
 type ReportSample = Sample<ipc::Service, Report, ReportHeader>;
 
-/// A robot process's report sample, held for as long as it is current.
+/// A robot process's report sample, held for as long as it is current,
+/// and where its header and report are. The coordinator reads one of these
+/// per robot per tick, each cold by then: the addresses sit in 32 bytes
+/// here, so a read touches this entry's line and the sample's, not also
+/// the `Sample` and its chunk details.
 struct Held {
-    sample: ReportSample,
+    header: *const ReportHeader,
+    report: *const Report,
     last: Option<u32>,
+    /// Keeps the chunk mapped and owned by this subscriber.
+    _sample: Box<ReportSample>,
 }
 
 impl Held {
+    fn new(sample: ReportSample) -> Held {
+        Held {
+            header: sample.user_header(),
+            report: sample.payload(),
+            last: None,
+            _sample: Box::new(sample),
+        }
+    }
+
     /// The report in the sample if it was rewritten since it was last read
     /// and the read overlapped no rewrite (a torn read is dropped: the
     /// robot signals again once its rewrite is done).
+    #[inline]
     fn read(&mut self) -> Option<Report> {
-        // SAFETY: the header lies in a sample this subscriber holds, mapped
-        // while `sample` lives; its word is only accessed atomically.
-        let word = unsafe { ReportHeader::seq_word(self.sample.user_header()) };
+        // SAFETY: the header lies in the chunk `_sample` holds, mapped while
+        // it lives (a dead robot's connection with a held sample is kept
+        // among the subscriber's expired ones); its word is only accessed
+        // atomically.
+        let word = unsafe { ReportHeader::seq_word(self.header) };
         let g = seqlock::read_begin(word)?;
         if self.last == Some(g) {
             return None;
         }
-        // SAFETY: the payload is a `Report` in the held sample; the
-        // volatile copy is checked by the sequence lock before it is used.
-        let r = unsafe { std::ptr::read_volatile(self.sample.payload() as *const Report) };
+        // SAFETY: `report` is the held chunk's `Report`; the volatile copy
+        // is checked by the sequence lock before it is used.
+        let r = unsafe { std::ptr::read_volatile(self.report) };
         if !seqlock::read_valid(word, g) {
             return None;
         }
@@ -174,7 +193,7 @@ impl Reports {
             }
             self.receive_new();
             let sample = self.fresh.get_mut(id)?.take()?;
-            self.current[id] = Some(Held { sample, last: None });
+            self.current[id] = Some(Held::new(sample));
         }
     }
 }
