@@ -12,16 +12,74 @@ B = os.path.join(ROOT, "target", "release")
 SC = os.path.join(ROOT, "scenarios")
 TMP = tempfile.mkdtemp(prefix="fpf-faults-")
 # The runs' outputs (about 130 MB) go when the script ends, however it ends:
-# atexit runs on a normal end, an error and Ctrl-C; SIGTERM and SIGHUP would
-# end Python without it, so they exit through it (subprocess.run kills its
-# child on the way out).
+# atexit runs on a normal end, an error and Ctrl-C; SIGTERM and SIGHUP end
+# it in `terminated` below.
 atexit.register(shutil.rmtree, TMP, True)
-for _sig in (signal.SIGTERM, signal.SIGHUP):
-    signal.signal(_sig, lambda sig, _frame: sys.exit(128 + sig))
 # Every background process group this script starts (a launch.sh run, a
 # coordinator and its robots), ended on the way out before the outputs go
 # (atexit runs this first), so an interrupted script leaves no run going.
 STARTED = []
+# The processes `run` is waiting for now (see `terminated`).
+FOREGROUND = set()
+
+
+def terminated(sig, _frame):
+    # Ends the script inside the handler with plain os calls: an exception
+    # raised from a handler can land in subprocess's wait while it holds
+    # its lock, and the wait on the way out then blocks on it for ever.
+    for pid in list(FOREGROUND):
+        try:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        except OSError:
+            pass
+    for p, _ in STARTED:
+        try:
+            os.killpg(p.pid, signal.SIGTERM)
+        except OSError:
+            pass
+    end = time.monotonic() + 5
+    for p, rid in STARTED:
+        while time.monotonic() < end and not reaped(p.pid):
+            time.sleep(0.05)
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+            os.waitpid(p.pid, 0)
+        except OSError:
+            pass
+        remove_leftovers(rid)
+    shutil.rmtree(TMP, True)
+    os._exit(128 + sig)
+
+
+def reaped(pid):
+    try:
+        return os.waitpid(pid, os.WNOHANG)[0] == pid
+    except ChildProcessError:
+        return True
+
+
+def run(args, check=False, timeout=None, capture_output=False, **kw):
+    """subprocess.run, with the process known to `terminated`."""
+    if capture_output:
+        kw.update(stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    with subprocess.Popen(args, **kw) as p:
+        FOREGROUND.add(p.pid)
+        try:
+            out, err = p.communicate(timeout=timeout)
+        except BaseException:
+            p.kill()
+            raise
+        finally:
+            FOREGROUND.discard(p.pid)
+    r = subprocess.CompletedProcess(args, p.returncode, out, err)
+    if check:
+        r.check_returncode()
+    return r
+
+
+for _sig in (signal.SIGTERM, signal.SIGHUP):
+    signal.signal(_sig, terminated)
 
 
 def background(args, run_id, **kw):
@@ -81,7 +139,7 @@ def metrics(d):
 
 
 def coordinator(*args, timeout=300):
-    subprocess.run([os.path.join(B, "coordinator"), *args], check=True, timeout=timeout,
+    run([os.path.join(B, "coordinator"), *args], check=True, timeout=timeout,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
@@ -175,7 +233,7 @@ lp = long_scenario("narrow_passage.toml")
 env = dict(os.environ, RUN_ID=f"fx{os.getpid() % 10000}")
 L = background([os.path.join(ROOT, "scripts", "launch.sh"), lp, d], env["RUN_ID"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 time.sleep(2.0)
-subprocess.run([os.path.join(ROOT, "scripts", "fault.sh"), d, "2"], check=True, stdout=subprocess.DEVNULL)
+run([os.path.join(ROOT, "scripts", "fault.sh"), d, "2"], check=True, stdout=subprocess.DEVNULL)
 time.sleep(1.0)
 pids = json.load(open(os.path.join(d, "pids.json")))
 os.kill(pids["coordinator"], signal.SIGINT)
@@ -216,7 +274,7 @@ row("coordinator killed (SIGKILL)", "`kill -9` of a `launch.sh` coordinator", f"
 # Over Zenoh, the coordinator and the robots in separate network namespaces
 # (scripts/zenoh_netns.sh over launch_hosts.sh, root only): robot 2 alone on its host.
 def netns(fault):
-    r = subprocess.run([os.path.join(ROOT, "scripts", "zenoh_netns.sh"), "--no-build", "--fault", fault,
+    r = run([os.path.join(ROOT, "scripts", "zenoh_netns.sh"), "--no-build", "--fault", fault,
                         "--out", out_dir()], capture_output=True, text=True, timeout=300, env=dict(os.environ, BIN_DIR=B))
     if r.returncode == 77:
         return None
