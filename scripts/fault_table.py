@@ -33,21 +33,7 @@ def terminated(sig, _frame):
             os.waitpid(pid, 0)
         except OSError:
             pass
-    for p, _ in STARTED:
-        try:
-            os.killpg(p.pid, signal.SIGTERM)
-        except OSError:
-            pass
-    end = time.monotonic() + 5
-    for p, rid in STARTED:
-        while time.monotonic() < end and not reaped(p.pid):
-            time.sleep(0.05)
-        try:
-            os.killpg(p.pid, signal.SIGKILL)
-            os.waitpid(p.pid, 0)
-        except OSError:
-            pass
-        remove_leftovers(rid)
+    end_started()
     shutil.rmtree(TMP, True)
     os._exit(128 + sig)
 
@@ -104,22 +90,24 @@ def remove_leftovers(rid):
 def end_started():
     # SIGTERM first: launch.sh hands it to its coordinator, which ends the
     # run and cleans up; SIGKILL only for what is left after 5 s, and then
-    # the run's files go by hand.
-    for p, _ in STARTED:
-        if p.poll() is None:
-            try:
-                os.killpg(p.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
-    for p, rid in STARTED:
+    # the run's files go by hand. Plain os calls, as `terminated` needs.
+    # A group already waited for is not signalled: its number may be reused.
+    live = [(p, rid) for p, rid in STARTED if p.returncode is None]
+    for p, _ in live:
         try:
-            p.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            p.wait()
+            os.killpg(p.pid, signal.SIGTERM)
+        except OSError:
+            pass
+    end = time.monotonic() + 5
+    for p, _ in live:
+        while time.monotonic() < end and not reaped(p.pid):
+            time.sleep(0.05)
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+            os.waitpid(p.pid, 0)
+        except OSError:
+            pass
+    for _, rid in STARTED:
         remove_leftovers(rid)
 
 
