@@ -40,7 +40,7 @@ coord=$!
 await_ready "$ready" "$coord"
 robots=()
 for ((i = 0; i < count; i++)); do
-  "$robot_bin" --run-id "$run_id" --id "$i" --scenario "$scenario" </dev/null >/dev/null &
+  GLIBC_TUNABLES=$robot_glibc_tunables "$robot_bin" --run-id "$run_id" --id "$i" --scenario "$scenario" </dev/null >/dev/null &
   robots+=("$!")
 done
 

@@ -131,7 +131,7 @@ robot=()
 for ((i = 0; i < count; i++)); do
   h=$((i % hosts))
   if [ "$isolation" = netns ]; then at="tcp/10.77.$((h + 1)).1:$port"; else at="$listen"; fi
-  (on "$(host_ns "$h")" "$robot_bin" --run-id "$run_id" --id "$i" --scenario "$scenario" \
+  (export GLIBC_TUNABLES=$robot_glibc_tunables; on "$(host_ns "$h")" "$robot_bin" --run-id "$run_id" --id "$i" --scenario "$scenario" \
     --transport zenoh --connect "$at") </dev/null >"$out/robot-$i.log" 2>&1 &
   robot[$i]=$!; pids+=("$!")
 done

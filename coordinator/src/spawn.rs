@@ -285,6 +285,25 @@ pub fn environment() -> Vec<CString> {
         .collect()
 }
 
+/// The environment a spawned robot starts with: this process's
+/// ([`environment`]) with the robots' glibc tunables merged into
+/// `GLIBC_TUNABLES` ([`ipc_types::tunables`]).
+pub fn robot_environment() -> Vec<CString> {
+    use ipc_types::tunables::{robot_tunables, TUNABLES_VAR};
+    let prefix = format!("{TUNABLES_VAR}=");
+    let mut env = environment();
+    let current = env
+        .iter()
+        .position(|e| e.as_bytes().starts_with(prefix.as_bytes()));
+    let value = current
+        .map(|i| env.remove(i))
+        .map(|e| String::from_utf8_lossy(&e.as_bytes()[prefix.len()..]).into_owned());
+    let merged = format!("{prefix}{}", robot_tunables(value.as_deref()));
+    // No NUL can be in it: the old value came from a C string.
+    env.extend(CString::new(merged).ok());
+    env
+}
+
 /// `s` as a C string, or an error naming it as `what`.
 pub fn c_string(what: &str, s: &std::ffi::OsStr) -> io::Result<CString> {
     use std::os::unix::ffi::OsStrExt;
@@ -376,6 +395,22 @@ mod tests {
             i = null.ino()
         );
         assert_eq!(sh(&script).unwrap().wait().unwrap().code(), Some(0));
+    }
+
+    #[test]
+    fn a_robot_starts_with_rseq_off_in_glibc() {
+        // glibc's own loader prints the tunables it parsed from the
+        // environment the child got.
+        let script =
+            "/lib64/ld-linux-x86-64.so.2 --list-tunables | grep -q 'glibc.pthread.rseq: 0 '";
+        let args = [c"-c".into(), CString::new(script).unwrap()];
+        let mut child = RobotProcess::spawn(c"/bin/sh", &args, &robot_environment()).unwrap();
+        assert_eq!(child.wait().unwrap().code(), Some(0));
+        if std::env::var_os("GLIBC_TUNABLES").is_none() {
+            // The check can fail: without the tunable, rseq is on.
+            let mut child = RobotProcess::spawn(c"/bin/sh", &args, &environment()).unwrap();
+            assert_eq!(child.wait().unwrap().code(), Some(1));
+        }
     }
 
     #[test]

@@ -18,7 +18,8 @@ pub struct Supervisor {
     run: RunId,
     /// Arguments every robot gets after its run id and id (the transport's).
     extra: Vec<String>,
-    /// The environment robots start with: the coordinator's at the start.
+    /// The environment robots start with: the coordinator's at the start,
+    /// with the robots' glibc tunables.
     env: Vec<CString>,
 }
 
@@ -31,7 +32,7 @@ impl Supervisor {
             bin: bin.to_owned(),
             run: run.clone(),
             extra,
-            env: crate::spawn::environment(),
+            env: crate::spawn::robot_environment(),
         }
     }
 

@@ -3,8 +3,11 @@
 //! and by one futex broadcast; with `--scenario`, also the step floor
 //! (the futex variant with every child computing its robot's real step).
 //!
+//! Its children run with the robots' glibc tunables (`ipc_types::tunables`):
+//! it runs itself again with them when started without.
+//!
 //! Exit codes: 0 success, 1 a variant failed (the message says which and
-//! why), 2 bad arguments.
+//! why) or the run again failed, 2 bad arguments.
 
 use std::collections::BTreeMap;
 use std::process::ExitCode;
@@ -12,6 +15,7 @@ use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
 use floor_bench::{run, Config, Report, Variant};
+use ipc_types::tunables::{robot_tunables, TUNABLES_VAR};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Which {
@@ -56,6 +60,10 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    if let Err(e) = with_robot_tunables() {
+        eprintln!("wakeup-floor: cannot run itself again with the robots' glibc tunables: {e}");
+        return ExitCode::FAILURE;
+    }
     let mut cfg = Config::new(args.robots, args.ticks);
     cfg.window = args.window;
     if let Some(w) = args.warmup {
@@ -135,4 +143,22 @@ fn main() -> ExitCode {
         }
     }
     ExitCode::SUCCESS
+}
+
+/// Runs this program again with the robots' glibc tunables
+/// ([`ipc_types::tunables`]) unless it already has them: every child is
+/// forked from this process, and a floor's children must run as the
+/// robots do. Returns only if it has them, or with the `exec` error.
+fn with_robot_tunables() -> std::io::Result<()> {
+    use std::os::unix::process::CommandExt;
+    let current = std::env::var(TUNABLES_VAR).ok();
+    let wanted = robot_tunables(current.as_deref());
+    if current.as_deref() == Some(wanted.as_str()) {
+        return Ok(());
+    }
+    let exe = std::env::current_exe()?;
+    Err(std::process::Command::new(exe)
+        .args(std::env::args_os().skip(1))
+        .env(TUNABLES_VAR, wanted)
+        .exec())
 }

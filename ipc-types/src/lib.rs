@@ -15,6 +15,7 @@
 //! * [`exit`]: the process exit codes of both binaries, in one table.
 //! * [`wake`]: the futex tick broadcast, the one piece below iceoryx2's API
 //!   (iceoryx2 events remain the fallback).
+//! * [`tunables`]: the glibc tunables every robot process starts with.
 //!
 //! See `notes/iceoryx2-api.md` for the verified iceoryx2 0.10 API usage.
 
@@ -24,6 +25,7 @@ pub mod exit;
 pub mod names;
 pub mod run;
 pub mod seqlock;
+pub mod tunables;
 pub mod wake;
 pub mod wire;
 

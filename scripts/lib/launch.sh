@@ -7,7 +7,8 @@
 # launch_bins ROOT: sets `bin` (the coordinator's directory, BIN_DIR or
 # target/release) and `robot_bin` (the robot-agent to start: BIN_DIR's,
 # else target/robot's when the robot profile is built and not older than
-# the release build, else target/release's). Exits 2 if one is missing.
+# the release build, else target/release's), and `robot_glibc_tunables`
+# (robot_tunables). Exits 2 if one is missing.
 launch_bins() {
   local root=$1
   bin=${BIN_DIR:-$root/target/release}
@@ -20,6 +21,19 @@ launch_bins() {
   for b in "$bin/coordinator" "$robot_bin"; do
     [ -x "$b" ] || { echo "error: $b not found: run 'cargo build --release' first (or set BIN_DIR)" >&2; exit 2; }
   done
+  robot_tunables
+}
+
+# robot_tunables: sets `robot_glibc_tunables`, the GLIBC_TUNABLES value
+# robots start with, as the coordinator's --spawn gives them
+# (ipc_types::tunables, which says why): GLIBC_TUNABLES with rseq off
+# added unless it already sets rseq.
+robot_tunables() {
+  robot_glibc_tunables=${GLIBC_TUNABLES:-}
+  case ":$robot_glibc_tunables" in
+    *:glibc.pthread.rseq=*) ;;
+    *) robot_glibc_tunables=${robot_glibc_tunables:+$robot_glibc_tunables:}glibc.pthread.rseq=0 ;;
+  esac
 }
 
 # robot_count SCENARIO: validates the scenario (its errors and exit code

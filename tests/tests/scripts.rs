@@ -53,6 +53,20 @@ fn fault_script_kills_a_launched_robot_from_outside() {
         std::thread::sleep(Duration::from_millis(50));
     }
     std::thread::sleep(Duration::from_millis(300));
+    // The robots start with the robots' glibc tunables, as --spawn's do.
+    let pids: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("pids.json")).unwrap()).unwrap();
+    let pid = pids["robots"]["0"].as_u64().expect("robot 0's pid");
+    let environ = std::fs::read(format!("/proc/{pid}/environ")).expect("robot 0's environment");
+    let wanted = format!(
+        "GLIBC_TUNABLES={}",
+        ipc_types::tunables::robot_tunables(std::env::var("GLIBC_TUNABLES").ok().as_deref())
+    );
+    assert!(
+        environ.split(|&b| b == 0).any(|e| e == wanted.as_bytes()),
+        "robot 0 lacks {wanted}: {}",
+        String::from_utf8_lossy(&environ)
+    );
     let fault = |args: &[&str]| run(Command::new(root().join("scripts/fault.sh")).args(args), T);
     let o = out.to_str().unwrap();
     fault(&[o, "2"]).expect_code(0);
