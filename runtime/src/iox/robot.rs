@@ -278,20 +278,30 @@ impl ReportOut {
     /// Sends `r`: the first time as a sample, then by rewriting it.
     #[inline]
     fn write(&mut self, r: &Report) -> Result<(), E> {
-        if let Some((h, p)) = self.sent {
-            // SAFETY: `h` and `p` are the header and payload of the one
-            // sample this publisher loaned and sent; its chunk is never
-            // loaned again, and the publisher's segment stays mapped while
-            // `publisher`, a field of the same struct, lives. The
-            // coordinator only reads it, under the sequence lock.
-            unsafe {
-                let word = ReportHeader::seq_word(h);
-                seqlock::write_begin(word);
-                std::ptr::write_volatile(p, *r);
-                seqlock::write_end(word);
-            }
-            return Ok(());
+        let Some((h, p)) = self.sent else {
+            return self.first_send(r);
+        };
+        // SAFETY: `h` and `p` are the header and payload of the one
+        // sample this publisher loaned and sent; its chunk is never
+        // loaned again, and the publisher's segment stays mapped while
+        // `publisher`, a field of the same struct, lives. The
+        // coordinator only reads it, under the sequence lock.
+        unsafe {
+            let word = ReportHeader::seq_word(h);
+            seqlock::write_begin(word);
+            std::ptr::write_volatile(p, *r);
+            seqlock::write_end(word);
         }
+        Ok(())
+    }
+
+    /// Loans, fills and sends the one sample, and keeps its addresses.
+    /// Out of line and cold: iceoryx2's loan and send keep about 10 KB of
+    /// locals, and inlined into [`ReportOut::write`] they made its frame
+    /// that large, so that every tick's rewrite probed three stack pages.
+    #[cold]
+    #[inline(never)]
+    fn first_send(&mut self, r: &Report) -> Result<(), E> {
         let mut sample = self
             .publisher
             .loan_uninit()
@@ -317,6 +327,16 @@ impl ReportOut {
         self.sent = Some(place);
         Ok(())
     }
+}
+
+/// Notifies `fpf/done` with robot `id`'s event. Out of line: iceoryx2's
+/// notify keeps large locals, which inlined would grow the frame of the
+/// tick loop that sends every report.
+#[inline(never)]
+fn notify_done(done: &Notifier<ipc::Service>, id: u32) -> Result<(), E> {
+    done.notify_with_custom_event_id(done_event_id(id))
+        .map_err(E::ipc("notify done"))?;
+    Ok(())
 }
 
 /// The snapshot sample a robot holds for the run, and where its header and
@@ -398,11 +418,7 @@ impl RobotLink for Iceoryx2Robot {
             // Step reports are counted on the futex page; hellos and byes
             // (rare, outside the tick's collection) stay iceoryx2 events.
             (TickSource::Futex(w), Some(ReportKind::Step)) => w.report_done(id as usize),
-            _ => {
-                self.done
-                    .notify_with_custom_event_id(done_event_id(id))
-                    .map_err(E::ipc("notify done"))?;
-            }
+            _ => notify_done(&self.done, id)?,
         }
         Ok(())
     }
