@@ -289,15 +289,26 @@ pub fn environment() -> Vec<CString> {
 /// ([`environment`]) with the robots' glibc tunables merged into
 /// `GLIBC_TUNABLES` ([`ipc_types::tunables`]).
 pub fn robot_environment() -> Vec<CString> {
+    robot_environment_from(environment())
+}
+
+/// `env` with the robots' glibc tunables merged into `GLIBC_TUNABLES`.
+/// glibc reads the last copy of the variable, so the merge starts from the
+/// last and leaves only the merged one. A value that is not UTF-8 is left
+/// as it is (tunable names are ASCII; rewriting it could change it).
+fn robot_environment_from(mut env: Vec<CString>) -> Vec<CString> {
     use ipc_types::tunables::{robot_tunables, TUNABLES_VAR};
     let prefix = format!("{TUNABLES_VAR}=");
-    let mut env = environment();
-    let current = env
-        .iter()
-        .position(|e| e.as_bytes().starts_with(prefix.as_bytes()));
-    let value = current
-        .map(|i| env.remove(i))
-        .map(|e| String::from_utf8_lossy(&e.as_bytes()[prefix.len()..]).into_owned());
+    let is_var = |e: &CString| e.as_bytes().starts_with(prefix.as_bytes());
+    let last = env.iter().rev().find(|e| is_var(e)).cloned();
+    let value = match &last {
+        None => None,
+        Some(e) => match std::str::from_utf8(&e.as_bytes()[prefix.len()..]) {
+            Ok(v) => Some(v.to_owned()),
+            Err(_) => return env,
+        },
+    };
+    env.retain(|e| !is_var(e));
     let merged = format!("{prefix}{}", robot_tunables(value.as_deref()));
     // No NUL can be in it: the old value came from a C string.
     env.extend(CString::new(merged).ok());
@@ -401,16 +412,40 @@ mod tests {
     fn a_robot_starts_with_rseq_off_in_glibc() {
         // glibc's own loader prints the tunables it parsed from the
         // environment the child got.
-        let script =
-            "/lib64/ld-linux-x86-64.so.2 --list-tunables | grep -q 'glibc.pthread.rseq: 0 '";
+        let loader = "/lib64/ld-linux-x86-64.so.2";
+        assert!(std::path::Path::new(loader).exists(), "{loader} missing");
+        let script = format!("{loader} --list-tunables | grep -q 'glibc.pthread.rseq: 0 '");
         let args = [c"-c".into(), CString::new(script).unwrap()];
-        let mut child = RobotProcess::spawn(c"/bin/sh", &args, &robot_environment()).unwrap();
-        assert_eq!(child.wait().unwrap().code(), Some(0));
-        if std::env::var_os("GLIBC_TUNABLES").is_none() {
-            // The check can fail: without the tunable, rseq is on.
-            let mut child = RobotProcess::spawn(c"/bin/sh", &args, &environment()).unwrap();
-            assert_eq!(child.wait().unwrap().code(), Some(1));
-        }
+        let base: Vec<CString> = environment()
+            .into_iter()
+            .filter(|e| !e.as_bytes().starts_with(b"GLIBC_TUNABLES="))
+            .collect();
+        let run = |env: &[CString]| {
+            let mut child = RobotProcess::spawn(c"/bin/sh", &args, env).unwrap();
+            child.wait().unwrap().code()
+        };
+        assert_eq!(run(&robot_environment_from(base.clone())), Some(0));
+        // The check can fail: without the tunable, rseq is on.
+        assert_eq!(run(&base), Some(1));
+    }
+
+    #[test]
+    fn the_last_copy_of_glibc_tunables_is_merged_and_the_only_one_left() {
+        let env = vec![
+            CString::new("GLIBC_TUNABLES=glibc.pthread.rseq=1").unwrap(),
+            CString::new("A=1").unwrap(),
+            CString::new("GLIBC_TUNABLES=glibc.malloc.check=3").unwrap(),
+        ];
+        let out = robot_environment_from(env);
+        let tunables: Vec<_> = out
+            .iter()
+            .filter(|e| e.as_bytes().starts_with(b"GLIBC_TUNABLES="))
+            .collect();
+        assert_eq!(
+            tunables,
+            [&CString::new("GLIBC_TUNABLES=glibc.malloc.check=3:glibc.pthread.rseq=0").unwrap()]
+        );
+        assert!(out.contains(&CString::new("A=1").unwrap()));
     }
 
     #[test]

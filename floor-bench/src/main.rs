@@ -7,7 +7,7 @@
 //! it runs itself again with them when started without.
 //!
 //! Exit codes: 0 success, 1 a variant failed (the message says which and
-//! why) or the run again failed, 2 bad arguments.
+//! why) or running itself again failed, 2 bad arguments.
 
 use std::collections::BTreeMap;
 use std::process::ExitCode;
@@ -148,17 +148,31 @@ fn main() -> ExitCode {
 /// Runs this program again with the robots' glibc tunables
 /// ([`ipc_types::tunables`]) unless it already has them: every child is
 /// forked from this process, and a floor's children must run as the
-/// robots do. Returns only if it has them, or with the `exec` error.
+/// robots do. Runs it again at most once: if the variable does not survive
+/// the `exec` (glibc drops it in a setuid or setcap process, and so would
+/// the robots' loader), it goes on with a warning. Returns only if it goes
+/// on, or with the `exec` error.
 fn with_robot_tunables() -> std::io::Result<()> {
     use std::os::unix::process::CommandExt;
-    let current = std::env::var(TUNABLES_VAR).ok();
+    const AGAIN: &str = "WAKEUP_FLOOR_RAN_AGAIN";
+    let current = match std::env::var(TUNABLES_VAR) {
+        Ok(v) => Some(v),
+        Err(std::env::VarError::NotPresent) => None,
+        // Left as it is, as the coordinator leaves it for its robots.
+        Err(std::env::VarError::NotUnicode(_)) => return Ok(()),
+    };
     let wanted = robot_tunables(current.as_deref());
     if current.as_deref() == Some(wanted.as_str()) {
+        return Ok(());
+    }
+    if std::env::var_os(AGAIN).is_some() {
+        eprintln!("wakeup-floor: {TUNABLES_VAR} did not survive running again; going on without the robots' tunables");
         return Ok(());
     }
     let exe = std::env::current_exe()?;
     Err(std::process::Command::new(exe)
         .args(std::env::args_os().skip(1))
         .env(TUNABLES_VAR, wanted)
+        .env(AGAIN, "1")
         .exec())
 }

@@ -20,26 +20,25 @@ pub const ROBOT_TUNABLES: &[(&str, &str)] = &[("glibc.pthread.rseq", "0")];
 pub const TUNABLES_VAR: &str = "GLIBC_TUNABLES";
 
 /// The `GLIBC_TUNABLES` value for a robot process: `current` (the
-/// variable's value in the starting process, if set) with each of
-/// [`ROBOT_TUNABLES`] appended that it does not already set. A tunable the
-/// user set keeps the user's value.
+/// variable's value in the starting process, if set), unchanged, with
+/// `:name=value` appended for each of [`ROBOT_TUNABLES`] that it does not
+/// set. A tunable the user set keeps the user's value; an entry without
+/// `=` sets nothing (glibc ignores it). `scripts/lib/launch.sh` applies the
+/// same rule, and a test holds the two to the same answers.
 pub fn robot_tunables(current: Option<&str>) -> String {
-    let current = current.unwrap_or("");
-    let set: Vec<&str> = current
-        .split(':')
-        .filter_map(|e| e.split('=').next())
-        .collect();
-    let mut out: Vec<String> = current
-        .split(':')
-        .filter(|e| !e.is_empty())
-        .map(str::to_owned)
-        .collect();
+    let mut out = current.unwrap_or("").to_owned();
     for (name, value) in ROBOT_TUNABLES {
-        if !set.contains(name) {
-            out.push(format!("{name}={value}"));
+        let set = out
+            .split(':')
+            .any(|e| e.split_once('=').is_some_and(|(n, _)| n == *name));
+        if !set {
+            if !out.is_empty() {
+                out.push(':');
+            }
+            out.push_str(&format!("{name}={value}"));
         }
     }
-    out.join(":")
+    out
 }
 
 #[cfg(test)]
@@ -65,5 +64,14 @@ mod tests {
         // Applying it twice changes nothing.
         let once = robot_tunables(Some("glibc.malloc.check=3"));
         assert_eq!(robot_tunables(Some(&once)), once);
+    }
+
+    #[test]
+    fn a_name_without_a_value_sets_nothing() {
+        assert_eq!(
+            robot_tunables(Some("glibc.pthread.rseq")),
+            "glibc.pthread.rseq:glibc.pthread.rseq=0"
+        );
+        assert_eq!(robot_tunables(Some("a=1:")), "a=1::glibc.pthread.rseq=0");
     }
 }

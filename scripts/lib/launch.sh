@@ -26,8 +26,9 @@ launch_bins() {
 
 # robot_tunables: sets `robot_glibc_tunables`, the GLIBC_TUNABLES value
 # robots start with, as the coordinator's --spawn gives them
-# (ipc_types::tunables, which says why): GLIBC_TUNABLES with rseq off
-# added unless it already sets rseq.
+# (ipc_types::tunables, which says why): GLIBC_TUNABLES unchanged with
+# `:glibc.pthread.rseq=0` appended unless it already sets rseq (a test in
+# tests/tests/scripts.rs holds this to the Rust rule).
 robot_tunables() {
   robot_glibc_tunables=${GLIBC_TUNABLES:-}
   case ":$robot_glibc_tunables" in

@@ -2,8 +2,8 @@
 //! main job, the outside kill of a launched robot, the figures (into a
 //! temporary directory), the fault table's first row (`--quick`; the
 //! whole table runs for minutes, by hand, see docs/faults.md), the fault
-//! table's clean-up when terminated, and the Rerun check's message where
-//! Rerun is absent.
+//! table's clean-up when terminated, the Rerun check's message where
+//! Rerun is absent, and the launch scripts' glibc tunables.
 
 use e2e_tests::*;
 use std::process::Command;
@@ -81,6 +81,39 @@ fn fault_script_kills_a_launched_robot_from_outside() {
         "robot 2 not seen dead: {m:#}"
     );
     assert_clean(&rid);
+}
+
+#[test]
+fn launch_scripts_merge_the_robots_glibc_tunables_as_the_coordinator_does() {
+    let lib = root().join("scripts/lib/launch.sh");
+    let script = format!(
+        "source '{}'; robot_tunables; printf %s \"$robot_glibc_tunables\"",
+        lib.display()
+    );
+    let inputs = [
+        None,
+        Some(""),
+        Some("a=1"),
+        Some("a=1:"),
+        Some("glibc.pthread.rseq"),
+        Some("glibc.pthread.rseq=1"),
+        Some("x=1:glibc.pthread.rseq=1"),
+        Some("glibc.pthread.rseq=0:y=2"),
+    ];
+    for v in inputs {
+        let mut sh = Command::new("bash");
+        sh.arg("-c").arg(&script).env_remove("GLIBC_TUNABLES");
+        if let Some(v) = v {
+            sh.env("GLIBC_TUNABLES", v);
+        }
+        let out = sh.output().expect("bash runs");
+        assert!(out.status.success(), "{out:?}");
+        assert_eq!(
+            String::from_utf8_lossy(&out.stdout),
+            ipc_types::tunables::robot_tunables(v),
+            "GLIBC_TUNABLES={v:?}"
+        );
+    }
 }
 
 #[test]

@@ -296,9 +296,9 @@ impl ReportOut {
     }
 
     /// Loans, fills and sends the one sample, and keeps its addresses.
-    /// Out of line and cold: iceoryx2's loan and send keep about 10 KB of
-    /// locals, and inlined into [`ReportOut::write`] they made its frame
-    /// that large, so that every tick's rewrite probed three stack pages.
+    /// Out of line and cold so that [`ReportOut::write`]'s frame stays
+    /// small: iceoryx2's loan and send keep about 10 KB of locals, which
+    /// inlined would make every tick's rewrite probe three stack pages.
     #[cold]
     #[inline(never)]
     fn first_send(&mut self, r: &Report) -> Result<(), E> {
@@ -329,9 +329,9 @@ impl ReportOut {
     }
 }
 
-/// Notifies `fpf/done` with robot `id`'s event. Out of line: iceoryx2's
-/// notify keeps large locals, which inlined would grow the frame of the
-/// tick loop that sends every report.
+/// Notifies `fpf/done` with robot `id`'s event (hellos and byes, and every
+/// report with `--wake events`). Out of line: iceoryx2's notify keeps large
+/// locals, which inlined would grow the frame of the tick loop.
 #[inline(never)]
 fn notify_done(done: &Notifier<ipc::Service>, id: u32) -> Result<(), E> {
     done.notify_with_custom_event_id(done_event_id(id))
