@@ -300,8 +300,7 @@ fn robot_environment_from(mut env: Vec<CString>) -> Vec<CString> {
     use ipc_types::tunables::{robot_tunables, TUNABLES_VAR};
     let prefix = format!("{TUNABLES_VAR}=");
     let is_var = |e: &CString| e.as_bytes().starts_with(prefix.as_bytes());
-    let last = env.iter().rev().find(|e| is_var(e)).cloned();
-    let value = match &last {
+    let value = match env.iter().rev().find(|e| is_var(e)) {
         None => None,
         Some(e) => match std::str::from_utf8(&e.as_bytes()[prefix.len()..]) {
             Ok(v) => Some(v.to_owned()),

@@ -493,7 +493,7 @@ impl RobotLink for Iceoryx2Robot {
     }
 
     // Out of line: iceoryx2's wait keeps large locals, which inlined
-    // spread the robot's tick loop over several stack pages.
+    // would spread the robot's tick loop over several stack pages.
     #[inline(never)]
     fn terminated(&self) -> bool {
         self.node.node.wait(Duration::ZERO).is_err()
