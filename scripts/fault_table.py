@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Runs every fault the runtime handles and prints the README's fault table
+"""Runs every fault the runtime handles and prints the fault table of docs/faults.md
 (measured detection and re-formation figures) as Markdown.
 
     scripts/fault_table.py            (needs cargo build --release --bins)
