@@ -28,3 +28,4 @@ pub mod signals;
 pub mod spawn;
 pub mod supervisor;
 pub mod sweep;
+pub mod zygote;

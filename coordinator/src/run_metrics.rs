@@ -16,6 +16,10 @@ pub struct RuntimeMetrics {
     pub wake: Option<Wake>,
     /// Robot processes the coordinator started (`--spawn`), else 0.
     pub spawned: usize,
+    /// Robot processes (starts and restarts) forked from the robot
+    /// zygote; the others started with an exec of their own
+    /// (`--spawn-exec`, or the zygote failed).
+    pub forked: usize,
     /// Seconds from the services' creation until every robot had joined.
     pub join_s: f64,
     /// Per-tick latency from publishing the snapshot to the last report (us).

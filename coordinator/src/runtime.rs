@@ -46,6 +46,10 @@ pub struct RunArgs {
     /// The robot-agent binary for --spawn (default: next to this binary).
     #[arg(long)]
     pub robot_bin: Option<PathBuf>,
+    /// With --spawn: start every robot with an exec of its own, instead of
+    /// forking it from one robot zygote that has compiled the scenario.
+    #[arg(long)]
+    pub spawn_exec: bool,
     /// How long to wait for every robot to join (s).
     #[arg(long, default_value_t = 60.0, value_parser = ipc_types::common::positive_seconds)]
     pub join_timeout_s: f64,
@@ -177,6 +181,8 @@ pub struct RunConfig {
     /// The robot-agent binary to spawn the robots from (`None`: robots are
     /// started by someone else).
     pub robot_bin: Option<PathBuf>,
+    /// With `robot_bin`: start every robot with its own exec (no zygote).
+    pub spawn_exec: bool,
     /// How long robots have to join (and a restarted robot to say hello).
     pub join_timeout: Duration,
     /// How long a member has to report in one tick.
@@ -228,6 +234,7 @@ impl RunArgs {
             out: self.out.clone(),
             run,
             robot_bin,
+            spawn_exec: self.spawn_exec,
             join_timeout: Duration::from_secs_f64(self.join_timeout_s),
             deadline: Duration::from_millis(self.deadline_ms),
             output: self.output.options(!self.no_trace),
@@ -467,6 +474,7 @@ fn runtime_metrics(
         } else {
             0
         },
+        forked: figures.forked,
         join_s: figures.join_s,
         tick_latency_us,
         windowed_ticks_per_second: WindowedRate::of(&figures.tick_starts, RATE_WINDOW),

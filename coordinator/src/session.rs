@@ -108,6 +108,8 @@ pub struct SessionFigures {
     pub rejoins: Vec<Rejoin>,
     /// Ticks whose notification reached fewer listeners than members.
     pub shortfalls: u64,
+    /// Robot processes forked by the robot zygote (`--spawn`).
+    pub forked: usize,
 }
 
 /// One multi-process run over transport `L`.
@@ -148,10 +150,10 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         Session {
             cfg,
             link: Some(link),
-            spawned: cfg
-                .robot_bin
-                .as_deref()
-                .map(|bin| Supervisor::new(bin, &cfg.run, cfg.transport.robot_args())),
+            spawned: cfg.robot_bin.as_deref().map(|bin| {
+                let zygote = (!cfg.spawn_exec).then(|| cfg.scenario.canonical_json());
+                Supervisor::new(bin, &cfg.run, cfg.transport.robot_args(), zygote)
+            }),
             stop,
             admission: Admission::new(hash, model, capacity),
             members: Members {
@@ -265,6 +267,7 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
             sup.spawn_one(*next)?;
             *next += 1;
         }
+        self.figures.forked = sup.forked();
         if let Some((id, code)) = sup.any_exited().first() {
             return Err(Failure::new(
                 exit::JOIN_TIMEOUT,
@@ -311,6 +314,7 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         let since = Instant::now();
         if let Some(sup) = self.spawned.as_mut() {
             sup.spawn_one(robot)?;
+            self.figures.forked = sup.forked();
         }
         match self.wait_hello(robot as usize, since + self.cfg.join_timeout) {
             Ok((incarnation, pid)) => self.joiners.push(Joiner {

@@ -86,6 +86,12 @@ impl RobotProcess {
         Ok(RobotProcess { pid, status: None })
     }
 
+    /// A child of this process started by someone else (the robot zygote
+    /// hands its robots over, see `crate::zygote`).
+    pub fn adopt(pid: libc::pid_t) -> RobotProcess {
+        RobotProcess { pid, status: None }
+    }
+
     /// Sends SIGKILL, unless the process is already reaped.
     pub fn kill(&mut self) -> io::Result<()> {
         self.signal(libc::SIGKILL)

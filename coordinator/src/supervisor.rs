@@ -4,6 +4,7 @@
 use crate::exit;
 use crate::failure::Failure;
 use crate::spawn::{c_string, RobotProcess};
+use crate::zygote::Zygote;
 use ipc_types::RunId;
 use std::collections::BTreeMap;
 use std::ffi::CString;
@@ -21,12 +22,32 @@ pub struct Supervisor {
     /// The environment robots start with: the coordinator's at the start,
     /// with the robots' glibc tunables.
     env: Vec<CString>,
+    zygote: ZygoteState,
+    /// Robot processes the zygote forked.
+    forked: usize,
+}
+
+/// Whether robots are forked from a zygote.
+enum ZygoteState {
+    /// Not started yet: the scenario's canonical JSON it will compile.
+    Due(String),
+    Running(Zygote),
+    /// Every robot starts with an exec of its own.
+    Off,
 }
 
 impl Supervisor {
-    /// No robots yet; [`Supervisor::spawn_one`] starts them.
-    pub fn new(bin: &Path, run: &RunId, extra: Vec<String>) -> Supervisor {
+    /// No robots yet; [`Supervisor::spawn_one`] starts them, forked from a
+    /// zygote that compiles `zygote_scenario` (a canonical JSON) if given.
+    pub fn new(
+        bin: &Path,
+        run: &RunId,
+        extra: Vec<String>,
+        zygote_scenario: Option<String>,
+    ) -> Supervisor {
         Supervisor {
+            zygote: zygote_scenario.map_or(ZygoteState::Off, ZygoteState::Due),
+            forked: 0,
             children: BTreeMap::new(),
             codes: BTreeMap::new(),
             bin: bin.to_owned(),
@@ -38,21 +59,13 @@ impl Supervisor {
 
     /// Starts (or starts again) the robot-agent of `id`.
     pub fn spawn_one(&mut self, id: u32) -> Result<(), Failure> {
-        // Close-on-exec too, for kernels where the child cannot drop the
-        // table (see `spawn`); one system call.
-        mark_cloexec_from(3);
-        let child = self
-            .argv(id)
-            .and_then(|(bin, args)| RobotProcess::spawn(&bin, &args, &self.env));
-        let child = child.map_err(|e| {
-            Failure::new(
-                exit::INVALID_INPUT,
-                anyhow::anyhow!(
-                    "cannot start {}: {e} (give --robot-bin)",
-                    self.bin.display()
-                ),
-            )
-        })?;
+        let child = match self.fork_from_zygote(id) {
+            Some(pid) => {
+                self.forked += 1;
+                RobotProcess::adopt(pid)
+            }
+            None => self.exec_one(id)?,
+        };
         if let Some(mut old) = self.children.insert(id, child) {
             // A killed incarnation not reaped yet: reap it now (it is dead
             // or dying) so that it does not stay a zombie.
@@ -61,6 +74,60 @@ impl Supervisor {
             tracing::debug!(robot = id, ?code, "reaped the previous incarnation");
         }
         Ok(())
+    }
+
+    /// Robot processes the zygote forked so far (the others had an exec of
+    /// their own).
+    pub fn forked(&self) -> usize {
+        self.forked
+    }
+
+    /// Robot `id`'s pid, forked by the zygote (started at the first call);
+    /// `None` when there is none, or it failed, from then on.
+    fn fork_from_zygote(&mut self, id: u32) -> Option<libc::pid_t> {
+        if let ZygoteState::Due(json) = &self.zygote {
+            let started = self.argv(0).and_then(|(bin, args)| {
+                mark_cloexec_from(3);
+                Zygote::start(&bin, &args, &self.env, json)
+            });
+            self.zygote = match started {
+                Ok(z) => ZygoteState::Running(z),
+                Err(e) => {
+                    tracing::warn!(error = %e, "no robot zygote; every robot starts with its own exec");
+                    ZygoteState::Off
+                }
+            };
+        }
+        let ZygoteState::Running(z) = &mut self.zygote else {
+            return None;
+        };
+        match z.spawn(id) {
+            Ok(pid) => Some(pid),
+            Err(e) => {
+                tracing::warn!(robot = id, error = %e, "the robot zygote failed; every robot from now on starts with its own exec");
+                self.zygote = ZygoteState::Off;
+                None
+            }
+        }
+    }
+
+    /// Starts robot `id` with an exec of its own.
+    fn exec_one(&mut self, id: u32) -> Result<RobotProcess, Failure> {
+        // Close-on-exec too, for kernels where the child cannot drop the
+        // table (see `spawn`); one system call.
+        mark_cloexec_from(3);
+        let child = self
+            .argv(id)
+            .and_then(|(bin, args)| RobotProcess::spawn(&bin, &args, &self.env));
+        child.map_err(|e| {
+            Failure::new(
+                exit::INVALID_INPUT,
+                anyhow::anyhow!(
+                    "cannot start {}: {e} (give --robot-bin)",
+                    self.bin.display()
+                ),
+            )
+        })
     }
 
     /// The program and the arguments of robot `id`.
@@ -103,6 +170,7 @@ impl Supervisor {
 
     /// Waits for every child up to `timeout`, then kills the rest.
     pub fn reap(mut self, timeout: Duration) -> BTreeMap<String, Option<i32>> {
+        self.zygote = ZygoteState::Off;
         let end = Instant::now() + timeout;
         let term_at = Instant::now() + timeout.min(Duration::from_secs(3));
         let mut termed = false;

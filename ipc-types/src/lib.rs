@@ -28,6 +28,7 @@ pub mod seqlock;
 pub mod tunables;
 pub mod wake;
 pub mod wire;
+pub mod zygote;
 
 pub use names::{
     announce_service, done_event, done_event_id, report_service, service_name, snapshot_service,

@@ -26,7 +26,7 @@ pub use ipc_types::Report;
 pub use ipc_types::exit::robot as exit;
 
 /// One robot of a formation run.
-#[derive(Debug, Parser)]
+#[derive(Debug, Clone, Parser)]
 #[command(name = "robot-agent", version, about,
     after_help = ipc_types::exit::help(ipc_types::exit::Binary::Robot))]
 pub struct Args {
@@ -56,9 +56,16 @@ pub struct Args {
     /// How long without a tick before checking whether the coordinator is alive (ms).
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(10..=600_000))]
     pub coordinator_timeout_ms: u64,
+    /// Serve `coordinator run --spawn` as its robot zygote: read the
+    /// scenario and robot ids on stdin, and fork one robot process per id
+    /// (each as if started with that `--id`; this one's is ignored).
+    #[arg(long)]
+    pub zygote: bool,
 }
 
 use ipc_types::common::{hex, positive_seconds};
+
+mod zygote;
 
 /// Parses `--id`: a robot id is 0, 1, 2, ... (a negative one is named as
 /// such rather than taken for an unknown flag).
@@ -166,8 +173,16 @@ pub fn main_with(hook: &mut Hook<'_>) -> i32 {
         Err(code) => return code,
     };
     ipc_types::common::init_tracing("warn");
+    if args.zygote {
+        return zygote::serve(&args, hook);
+    }
+    exit_code(&args, run_with(&args, hook))
+}
+
+/// The exit code of a robot's run, its error printed.
+fn exit_code(args: &Args, result: Result<Summary, AgentError>) -> i32 {
     let id = args.id;
-    match run_with(&args, hook) {
+    match result {
         Ok(s) => {
             tracing::info!(robot = id, steps = s.steps, "run ended by the coordinator");
             exit::OK
@@ -189,11 +204,21 @@ pub fn run(args: &Args) -> Result<Summary, AgentError> {
 
 /// [`run`] with a fault-injection hook.
 pub fn run_with(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError> {
+    run_prepared(args, hook, None)
+}
+
+/// [`run_with`], with the scenario `prepared` before the start (see
+/// [`Prepared`]).
+pub fn run_prepared(
+    args: &Args,
+    hook: &mut Hook<'_>,
+    prepared: Option<Prepared>,
+) -> Result<Summary, AgentError> {
     let run = RunId::parse(&args.run_id)
         .map_err(|e| AgentError::InvalidInput(format!("--run-id {}: {e}", args.run_id)))?;
     match args.transport {
         TransportKind::Iceoryx2 => {
-            let result = join_iceoryx2(args, &run).and_then(|mut robot| robot.run(hook));
+            let result = join_iceoryx2(args, &run, prepared).and_then(|mut robot| robot.run(hook));
             // After a normal end the coordinator cleans up; after a
             // failure this robot may be the run's last process.
             if result.is_err() {
@@ -201,7 +226,9 @@ pub fn run_with(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError>
             }
             result
         }
-        TransportKind::Zenoh => join_zenoh(args, &run).and_then(|mut robot| robot.run(hook)),
+        TransportKind::Zenoh => {
+            join_zenoh(args, &run, prepared).and_then(|mut robot| robot.run(hook))
+        }
     }
 }
 
@@ -216,12 +243,16 @@ fn expected_hash(args: &Args) -> Result<Option<[u8; 32]>, AgentError> {
 
 /// The handshake over iceoryx2: the node and the id lock, the
 /// announcement and its checks, the ports, and the hello.
-fn join_iceoryx2(args: &Args, run: &RunId) -> Result<Robot<Iceoryx2Robot>, AgentError> {
+fn join_iceoryx2(
+    args: &Args,
+    run: &RunId,
+    prepared: Option<Prepared>,
+) -> Result<Robot<Iceoryx2Robot>, AgentError> {
     let expected = expected_hash(args)?;
     let node = RobotNode::create(run, args.id)?;
     let deadline = Instant::now() + Duration::from_secs_f64(args.join_timeout_s);
     let announced = node.announcement(deadline, args.join_timeout_s)?;
-    let (scenario, model) = check_announcement(args, &announced, expected)?;
+    let (scenario, model) = check_announcement(args, &announced, expected, prepared)?;
     let link = node.open(&announced, scenario.robots.count, deadline)?;
     let incarnation = Identity::fresh_incarnation();
     Robot::start(link, args, run, &announced, model, incarnation)
@@ -229,33 +260,38 @@ fn join_iceoryx2(args: &Args, run: &RunId) -> Result<Robot<Iceoryx2Robot>, Agent
 
 /// The handshake over Zenoh: the client session, the announcement and
 /// its checks, the declarations, and the hello.
-fn join_zenoh(args: &Args, run: &RunId) -> Result<Robot<ZenohRobot>, AgentError> {
+fn join_zenoh(
+    args: &Args,
+    run: &RunId,
+    prepared: Option<Prepared>,
+) -> Result<Robot<ZenohRobot>, AgentError> {
     runtime::zn::check_endpoint("--connect", &args.connect).map_err(AgentError::InvalidInput)?;
     let expected = expected_hash(args)?;
     let deadline = Instant::now() + Duration::from_secs_f64(args.join_timeout_s);
     let (connect, file) = (&args.connect, args.zenoh_config.as_deref());
     let node = ZenohRobotNode::connect(run, args.id, connect, file, deadline, args.join_timeout_s)?;
     let announced = node.announcement(deadline, args.join_timeout_s)?;
-    let (_, model) = check_announcement(args, &announced, expected)?;
+    let (_, model) = check_announcement(args, &announced, expected, prepared)?;
     let incarnation = Identity::fresh_incarnation();
     let link = node.open(incarnation, deadline)?;
     Robot::start(link, args, run, &announced, model, incarnation)
 }
 
 /// The announced scenario, checked against its hash, the expected
-/// scenario and this robot's id; and its model.
+/// scenario and this robot's id; and its model (`prepared`'s, when it was
+/// compiled from the very text announced).
 fn check_announcement(
     args: &Args,
     announced: &Announcement,
     expected: Option<[u8; 32]>,
+    prepared: Option<Prepared>,
 ) -> Result<(Scenario, Model), AgentError> {
-    let scenario = Scenario::from_canonical_json(&announced.scenario)
-        .map_err(|e| AgentError::Mismatch(format!("announced scenario does not parse: {e}")))?;
-    if scenario.hash() != announced.scenario_hash {
-        return Err(AgentError::Mismatch(
-            "announced scenario does not match its announced hash".into(),
-        ));
-    }
+    let prepared =
+        prepared.filter(|p| p.hash == announced.scenario_hash && p.text == announced.scenario);
+    let (scenario, model) = match prepared {
+        Some(p) => (p.scenario, Some(p.model)),
+        None => (parse_announced(announced)?, None),
+    };
     if let Some(h) = expected.filter(|h| *h != announced.scenario_hash) {
         return Err(AgentError::Mismatch(format!(
             "scenario mismatch: {} (hash {}) is not the scenario the coordinator runs ({}, hash {}); refusing to run",
@@ -274,14 +310,61 @@ fn check_announcement(
             capacity - 1
         )));
     }
+    let model = match model {
+        Some(m) => m,
+        None => robot_model(&scenario)?,
+    };
+    Ok((scenario, model))
+}
+
+/// The announced scenario, parsed and checked against its announced hash.
+fn parse_announced(announced: &Announcement) -> Result<Scenario, AgentError> {
+    let scenario = Scenario::from_canonical_json(&announced.scenario)
+        .map_err(|e| AgentError::Mismatch(format!("announced scenario does not parse: {e}")))?;
+    if scenario.hash() != announced.scenario_hash {
+        return Err(AgentError::Mismatch(
+            "announced scenario does not match its announced hash".into(),
+        ));
+    }
+    Ok(scenario)
+}
+
+/// The model a robot's step reads.
+fn robot_model(scenario: &Scenario) -> Result<Model, AgentError> {
     // The coordinator validated the scenario it announces, and the hash
     // matched: only the model the step reads is built here (validation,
     // the start positions and the route settings' equilibrium radius are
     // O(N) per robot, O(N^2) for a whole start-up).
-    let model = scenario
+    scenario
         .compile_robot_model()
-        .map_err(|e| AgentError::Mismatch(format!("announced scenario is invalid: {e}")))?;
-    Ok((scenario, model))
+        .map_err(|e| AgentError::Mismatch(format!("announced scenario is invalid: {e}")))
+}
+
+/// A scenario parsed and compiled before the robot joins (by the zygote,
+/// once for all the robots it starts); used only if the coordinator
+/// announces exactly its text.
+#[derive(Debug)]
+pub struct Prepared {
+    text: String,
+    hash: [u8; 32],
+    scenario: Scenario,
+    model: Model,
+}
+
+impl Prepared {
+    /// Parses and compiles a scenario's canonical JSON.
+    pub fn from_canonical_json(text: String) -> Result<Prepared, AgentError> {
+        let scenario = Scenario::from_canonical_json(&text).map_err(|e| {
+            AgentError::Mismatch(format!("the zygote's scenario does not parse: {e}"))
+        })?;
+        let model = robot_model(&scenario)?;
+        Ok(Prepared {
+            hash: scenario.hash(),
+            text,
+            scenario,
+            model,
+        })
+    }
 }
 
 /// A joined robot: its link, who it is, and its model.

@@ -41,7 +41,59 @@ fn narrow_passage_spawned_matches_simulate_bit_for_bit() {
     for (id, code) in m["runtime"]["robot_exit_codes"].as_object().unwrap() {
         assert_eq!(code, 0, "robot {id} exit code");
     }
+    // Forked from the robot zygote, each its own process.
+    assert_eq!(m["runtime"]["forked"], 5, "{:#}", m["runtime"]);
     assert!(out.join("trace.csv").is_file() && out.join("ticks.csv").is_file());
+    assert_clean(&rid);
+}
+
+#[test]
+fn robots_started_with_an_exec_of_their_own_run_the_same_trajectory() {
+    let sc = scenario("narrow_passage.toml");
+    let reference = reference_digest(&sc);
+    let out = temp_dir("npexec");
+    let rid = run_id("npx");
+    let r = run(
+        coordinator_run(&sc, &out, rid.as_str()).args(["--spawn", "--spawn-exec"]),
+        T,
+    );
+    r.expect_code(0);
+    let m = assert_run_ok(&out, &reference, 5);
+    assert_eq!(m["runtime"]["forked"], 0, "{:#}", m["runtime"]);
+    assert_eq!(m["runtime"]["spawned"], 5);
+    assert_clean(&rid);
+}
+
+#[test]
+fn a_robot_binary_without_a_zygote_is_started_with_exec_instead() {
+    let sc = scenario("narrow_passage.toml");
+    let reference = reference_digest(&sc);
+    let out = temp_dir("nozyg");
+    let rid = run_id("nzy");
+    // A robot-agent that refuses --zygote (as one of another version
+    // might), and runs as usual otherwise.
+    let bins = temp_dir("nozygbin");
+    let wrapper = bins.path().join("robot-agent-without-zygote");
+    std::fs::write(
+        &wrapper,
+        format!(
+            "#!/bin/sh\ncase \"$*\" in *--zygote*) echo 'no zygote here' >&2; exit 2;; esac\nexec '{}' \"$@\"\n",
+            bin("robot-agent").display()
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&wrapper, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let r = run(
+        coordinator_run(&sc, &out, rid.as_str())
+            .args(["--spawn", "--robot-bin"])
+            .arg(&wrapper),
+        T,
+    );
+    r.expect_code(0);
+    assert!(r.stderr.contains("no robot zygote"), "{}", r.stderr);
+    let m = assert_run_ok(&out, &reference, 5);
+    assert_eq!(m["runtime"]["forked"], 0, "{:#}", m["runtime"]);
     assert_clean(&rid);
 }
 

@@ -1,0 +1,131 @@
+//! The lines `coordinator run --spawn` and its robot zygote
+//! (`robot-agent --zygote`) exchange over the zygote's stdin and stdout.
+//!
+//! The zygote loads the robot binary, parses and compiles the run's
+//! scenario once, and forks every robot process from that state, so the
+//! robots share its pages (the compiled model among them) and none of
+//! them pays for an `exec`, the dynamic loader or the scenario's parse.
+//! Each robot is still its own process, with its own iceoryx2 node created
+//! after the fork, and a child of the coordinator (a child subreaper).
+//!
+//! 1. Coordinator: [`scenario_line`] with the canonical JSON's length,
+//!    then the JSON's bytes.
+//! 2. Zygote: [`ready_line`] once the model is compiled (or an `error`
+//!    line, then it exits).
+//! 3. Coordinator, per robot: [`start_line`]. Zygote:
+//!    [`started_line`] with the robot process's pid, or an `error` line.
+//!
+//! End of its stdin ends the zygote; its robots live on.
+
+/// The version of these lines; both ends refuse any other.
+pub const ZYGOTE_PROTOCOL: u32 = 1;
+
+/// The first line the coordinator writes: the canonical scenario's length
+/// in bytes (the bytes follow).
+pub fn scenario_line(len: usize) -> String {
+    format!("scenario {ZYGOTE_PROTOCOL} {len}\n")
+}
+
+/// The zygote's answer once it can start robots.
+pub fn ready_line(pid: u32) -> String {
+    format!("ready {ZYGOTE_PROTOCOL} {pid}\n")
+}
+
+/// Asks for robot `id`'s process.
+pub fn start_line(id: u32) -> String {
+    format!("start {id}\n")
+}
+
+/// Robot `id`'s process started as `pid`.
+pub fn started_line(id: u32, pid: u32) -> String {
+    format!("started {id} {pid}\n")
+}
+
+/// Something failed: `what`, on one line.
+pub fn error_line(what: &str) -> String {
+    format!("error {}\n", what.replace('\n', " "))
+}
+
+/// A line either end reads.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Line {
+    /// [`scenario_line`]: the number of bytes that follow.
+    Scenario(usize),
+    /// [`ready_line`]: the zygote's pid.
+    Ready(u32),
+    /// [`start_line`]: a robot id.
+    Start(u32),
+    /// [`started_line`]: a robot id and its process's pid.
+    Started(u32, u32),
+    /// [`error_line`]: why.
+    Error(String),
+}
+
+/// Parses one line (without its newline); `Err` names what is wrong.
+pub fn parse(line: &str) -> Result<Line, String> {
+    let words: Vec<&str> = line.split_whitespace().collect();
+    let num = |i: usize| -> Result<u64, String> {
+        words
+            .get(i)
+            .and_then(|w| w.parse().ok())
+            .ok_or_else(|| format!("zygote line `{line}`: word {} is not a number", i + 1))
+    };
+    let version = || -> Result<(), String> {
+        match num(1)? {
+            v if v == u64::from(ZYGOTE_PROTOCOL) => Ok(()),
+            v => Err(format!(
+                "zygote protocol {v}, this binary speaks {ZYGOTE_PROTOCOL}: use a robot-agent and a coordinator of the same version"
+            )),
+        }
+    };
+    let u32_at = |i: usize| num(i).and_then(|v| u32::try_from(v).map_err(|e| e.to_string()));
+    match words.first().copied() {
+        Some("scenario") if words.len() == 3 => {
+            version()?;
+            Ok(Line::Scenario(num(2)? as usize))
+        }
+        Some("ready") if words.len() == 3 => {
+            version()?;
+            Ok(Line::Ready(u32_at(2)?))
+        }
+        Some("start") if words.len() == 2 => Ok(Line::Start(u32_at(1)?)),
+        Some("started") if words.len() == 3 => Ok(Line::Started(u32_at(1)?, u32_at(2)?)),
+        Some("error") => Ok(Line::Error(
+            line.trim_start()
+                .trim_start_matches("error")
+                .trim()
+                .to_owned(),
+        )),
+        _ => Err(format!(
+            "zygote line `{line}` is not one of this protocol's"
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_line_reads_back_as_written() {
+        let cases = [
+            (scenario_line(1234), Line::Scenario(1234)),
+            (ready_line(77), Line::Ready(77)),
+            (start_line(4095), Line::Start(4095)),
+            (started_line(3, 9001), Line::Started(3, 9001)),
+            (error_line("no\nfork"), Line::Error("no fork".into())),
+        ];
+        for (text, want) in cases {
+            assert_eq!(parse(text.trim_end()), Ok(want), "{text:?}");
+        }
+    }
+
+    #[test]
+    fn another_version_and_garbage_are_named() {
+        let e = parse("ready 99 12").unwrap_err();
+        assert!(e.contains("protocol 99"), "{e}");
+        assert!(parse("start x").unwrap_err().contains("not a number"));
+        assert!(parse("hello").unwrap_err().contains("not one of"));
+        assert!(parse("started 1 99999999999").is_err());
+    }
+}

@@ -1,0 +1,243 @@
+//! `robot-agent --zygote`: the robot zygote of `coordinator run --spawn`
+//! (the lines it speaks are [`ipc_types::zygote`]'s).
+//!
+//! It compiles the scenario once and forks every robot from that state.
+//! A robot is forked twice: the middle process exits at once, so the robot
+//! is handed to the coordinator, a child subreaper, which waits for it and
+//! signals it like a robot it started itself.
+
+use super::{exit, exit_code, run_prepared, Args, Hook, Prepared};
+use ipc_types::zygote::{self as wire, Line};
+use std::io::{self, BufRead, Write};
+
+/// Serves the coordinator until its end of stdin closes; the exit code.
+pub(crate) fn serve(args: &Args, hook: &mut Hook<'_>) -> i32 {
+    // SAFETY: getppid and prctl with integer arguments.
+    let parent = unsafe { libc::getppid() };
+    // SAFETY: as above. A zygote outlives no coordinator.
+    unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) };
+    // SAFETY: as above.
+    if unsafe { libc::getppid() } != parent {
+        return exit::COORDINATOR_LOST;
+    }
+    // Read before this process's own arguments are rewritten below.
+    let original: Vec<String> = std::env::args().skip(1).collect();
+    // Not a robot of the run to `ps`, `pgrep` or a script counting them.
+    let title = format!("--zygote-of-run\0{}", args.run_id);
+    set_arguments(&title);
+    let mut input = io::stdin().lock();
+    let mut prepared = match read_scenario(&mut input) {
+        Ok(p) => Some(p),
+        Err(e) => {
+            let _ = reply(&wire::error_line(&e));
+            return exit::INVALID_INPUT;
+        }
+    };
+    if reply(&wire::ready_line(std::process::id())).is_err() {
+        return exit::OK;
+    }
+    let mut line = String::new();
+    loop {
+        line.clear();
+        match input.read_line(&mut line) {
+            Ok(0) | Err(_) => return exit::OK,
+            Ok(_) => {}
+        }
+        let answer = match wire::parse(line.trim_end()) {
+            Ok(Line::Start(id)) => match start(args, &original, hook, &mut prepared, id) {
+                Ok(pid) => wire::started_line(id, pid),
+                Err(e) => wire::error_line(&format!("cannot start robot {id}: {e}")),
+            },
+            Ok(other) => wire::error_line(&format!("unexpected {other:?}")),
+            Err(e) => wire::error_line(&e),
+        };
+        if reply(&answer).is_err() {
+            return exit::OK;
+        }
+    }
+}
+
+/// Writes one line to the coordinator, at once.
+fn reply(line: &str) -> io::Result<()> {
+    let mut out = io::stdout().lock();
+    out.write_all(line.as_bytes())?;
+    out.flush()
+}
+
+/// The first line and the scenario's text after it, compiled.
+fn read_scenario(input: &mut impl BufRead) -> Result<Prepared, String> {
+    let mut line = String::new();
+    input
+        .read_line(&mut line)
+        .map_err(|e| format!("zygote: reading the scenario line: {e}"))?;
+    let Line::Scenario(len) = wire::parse(line.trim_end())? else {
+        return Err(format!(
+            "zygote: expected the scenario line, got `{}`",
+            line.trim_end()
+        ));
+    };
+    let mut text = vec![0u8; len];
+    input
+        .read_exact(&mut text)
+        .map_err(|e| format!("zygote: reading {len} bytes of scenario: {e}"))?;
+    let text = String::from_utf8(text).map_err(|e| format!("zygote: scenario: {e}"))?;
+    Prepared::from_canonical_json(text).map_err(|e| e.to_string())
+}
+
+/// Forks robot `id`'s process (through a middle process that exits at
+/// once); its pid.
+fn start(
+    args: &Args,
+    original: &[String],
+    hook: &mut Hook<'_>,
+    prepared: &mut Option<Prepared>,
+    id: u32,
+) -> io::Result<u32> {
+    let mut fds = [0; 2];
+    // SAFETY: pipe2 fills `fds`.
+    if unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) } != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    let [pid_in, pid_out] = fds;
+    // SAFETY: this process is single-threaded; the middle process makes
+    // only async-signal-safe calls (fork, write, _exit).
+    let middle = unsafe { libc::fork() };
+    if middle == 0 {
+        // SAFETY: getpid has no preconditions; fork as above.
+        let (me, robot) = unsafe { (libc::getpid(), libc::fork()) };
+        if robot == 0 {
+            become_robot(args, &robot_arguments(original, id), hook, prepared, id, me);
+        }
+        let word = if robot > 0 {
+            robot
+        } else {
+            -io::Error::last_os_error()
+                .raw_os_error()
+                .unwrap_or(libc::EAGAIN)
+        };
+        // SAFETY: a write of 4 bytes to our pipe, then _exit.
+        unsafe {
+            libc::write(pid_out, (&word as *const i32).cast(), 4);
+            libc::_exit(0);
+        }
+    }
+    // SAFETY: closing our copy of the write end.
+    unsafe { libc::close(pid_out) };
+    let result = if middle < 0 {
+        Err(io::Error::last_os_error())
+    } else {
+        let pid = read_pid(pid_in);
+        let mut status = 0;
+        // SAFETY: reaping our own child; once it is gone the robot has
+        // been handed to the subreaper.
+        unsafe { libc::waitpid(middle, &mut status, 0) };
+        pid
+    };
+    // SAFETY: closing the read end we own.
+    unsafe { libc::close(pid_in) };
+    result
+}
+
+/// The middle process's word: the robot's pid, or minus an errno.
+fn read_pid(fd: libc::c_int) -> io::Result<u32> {
+    let mut word = 0i32;
+    // SAFETY: a read of 4 bytes into `word`.
+    let n = unsafe { libc::read(fd, (&mut word as *mut i32).cast(), 4) };
+    match (n, word) {
+        (4, w) if w > 0 => Ok(w as u32),
+        (4, w) => Err(io::Error::from_raw_os_error(-w)),
+        _ => Err(io::Error::other("the middle process died before forking")),
+    }
+}
+
+/// The robot process: once handed over by the `middle` process, with
+/// stdin and stdout on `/dev/null` and no descriptor of the zygote's, it
+/// runs robot `id`.
+fn become_robot(
+    args: &Args,
+    title: &str,
+    hook: &mut Hook<'_>,
+    prepared: &mut Option<Prepared>,
+    id: u32,
+    middle: libc::pid_t,
+) -> ! {
+    // SAFETY: getppid, sched_yield, open, dup2 and close_range on this
+    // process's own state.
+    unsafe {
+        // The middle process exits right after the fork: wait for it, so
+        // that the coordinator is this robot's parent when it arms its
+        // parent-death signal.
+        while libc::getppid() == middle {
+            libc::sched_yield();
+        }
+        let null = libc::open(c"/dev/null".as_ptr(), libc::O_RDWR);
+        if null < 0 || libc::dup2(null, 0) != 0 || libc::dup2(null, 1) != 1 {
+            libc::_exit(exit::IPC);
+        }
+        libc::syscall(libc::SYS_close_range, 3u32, u32::MAX, 0u32);
+    }
+    // Shown as the robot it is (the zygote's arguments with this id, less
+    // `--zygote`): `ps`, `pgrep -f` and the fault scripts find it by them.
+    set_arguments(title);
+    let mut args = args.clone();
+    args.id = id;
+    args.zygote = false;
+    let code = exit_code(&args, run_prepared(&args, hook, prepared.take()));
+    std::process::exit(code)
+}
+
+/// The arguments after `argv[0]` of a robot `id` started alone: the
+/// zygote's `original` ones, with `--id` set to `id` and without
+/// `--zygote`, separated by NULs.
+fn robot_arguments(original: &[String], id: u32) -> String {
+    let mut out: Vec<String> = Vec::new();
+    let mut args = original.iter().cloned();
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--zygote" => {}
+            "--id" => {
+                let _ = args.next();
+                out.extend(["--id".into(), id.to_string()]);
+            }
+            _ => out.push(a),
+        }
+    }
+    out.join("\0")
+}
+
+/// Rewrites the arguments `/proc/self/cmdline` shows after `argv[0]` to
+/// `rest` (NUL-separated), in place: it fits in the memory the kernel
+/// shows, which this process's own arguments filled. Padding is NULs.
+/// Nothing is done if `/proc/self/stat` does not say where that memory is
+/// or `rest` does not fit.
+fn set_arguments(rest: &str) {
+    let Some((start, end)) = argument_area() else {
+        return;
+    };
+    // SAFETY: [start, end) is this process's argument area (the kernel's
+    // arg_start and arg_end), mapped and writable on the initial stack;
+    // argv[0] is kept as it is, and nothing reads the rest after start-up.
+    unsafe {
+        let area = std::slice::from_raw_parts_mut(start as *mut u8, end - start);
+        let Some(first) = area.iter().position(|&b| b == 0) else {
+            return;
+        };
+        let tail = &mut area[first + 1..];
+        if rest.len() + 1 > tail.len() {
+            return;
+        }
+        tail[..rest.len()].copy_from_slice(rest.as_bytes());
+        tail[rest.len()..].fill(0);
+    }
+}
+
+/// `arg_start` and `arg_end` of this process (fields 48 and 49 of
+/// `/proc/self/stat`).
+fn argument_area() -> Option<(usize, usize)> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name, which may hold spaces: field 3 first.
+    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    let start: usize = fields.get(48 - 3)?.parse().ok()?;
+    let end: usize = fields.get(49 - 3)?.parse().ok()?;
+    (start > 0 && end > start).then_some((start, end))
+}
