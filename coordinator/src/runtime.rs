@@ -48,7 +48,7 @@ pub struct RunArgs {
     pub robot_bin: Option<PathBuf>,
     /// With --spawn: start every robot with an exec of its own, instead of
     /// forking it from one robot zygote that has compiled the scenario.
-    #[arg(long)]
+    #[arg(long, requires = "spawn")]
     pub spawn_exec: bool,
     /// How long to wait for every robot to join (s).
     #[arg(long, default_value_t = 60.0, value_parser = ipc_types::common::positive_seconds)]

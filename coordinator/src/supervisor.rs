@@ -59,7 +59,7 @@ impl Supervisor {
 
     /// Starts (or starts again) the robot-agent of `id`.
     pub fn spawn_one(&mut self, id: u32) -> Result<(), Failure> {
-        let child = match self.fork_from_zygote(id) {
+        let child = match self.fork_from_zygote(id)? {
             Some(pid) => {
                 self.forked += 1;
                 RobotProcess::adopt(pid)
@@ -83,8 +83,11 @@ impl Supervisor {
     }
 
     /// Robot `id`'s pid, forked by the zygote (started at the first call);
-    /// `None` when there is none, or it failed, from then on.
-    fn fork_from_zygote(&mut self, id: u32) -> Option<libc::pid_t> {
+    /// `None` when there is none. A zygote that cannot start leaves every
+    /// robot to an exec of its own; one that fails once asked may have
+    /// forked the robot already, so that fails the run rather than start a
+    /// second process of the same id.
+    fn fork_from_zygote(&mut self, id: u32) -> Result<Option<libc::pid_t>, Failure> {
         if let ZygoteState::Due(json) = &self.zygote {
             let started = self.argv(0).and_then(|(bin, args)| {
                 mark_cloexec_from(3);
@@ -99,16 +102,17 @@ impl Supervisor {
             };
         }
         let ZygoteState::Running(z) = &mut self.zygote else {
-            return None;
+            return Ok(None);
         };
-        match z.spawn(id) {
-            Ok(pid) => Some(pid),
-            Err(e) => {
-                tracing::warn!(robot = id, error = %e, "the robot zygote failed; every robot from now on starts with its own exec");
-                self.zygote = ZygoteState::Off;
-                None
-            }
-        }
+        z.spawn(id).map(Some).map_err(|e| {
+            self.zygote = ZygoteState::Off;
+            Failure::new(
+                exit::IPC,
+                anyhow::anyhow!(
+                    "the robot zygote failed to start robot {id}: {e} (run with --spawn-exec to start each robot with its own exec)"
+                ),
+            )
+        })
     }
 
     /// Starts robot `id` with an exec of its own.

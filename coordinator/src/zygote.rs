@@ -6,14 +6,14 @@
 
 use ipc_types::zygote::{self as wire, Line};
 use std::ffi::{CString, OsStr};
-use std::io::{self, BufRead, BufReader, Write};
+use std::io::{self, BufRead, BufReader};
 use std::os::fd::AsRawFd;
 use std::os::unix::ffi::OsStrExt;
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// How long the zygote may take to compile the scenario.
-const READY_WITHIN: Duration = Duration::from_secs(60);
+/// How long the zygote may take to read and compile the scenario.
+const READY_WITHIN: Duration = Duration::from_secs(30);
 /// How long one robot's fork may take.
 const START_WITHIN: Duration = Duration::from_secs(10);
 
@@ -63,10 +63,12 @@ impl Zygote {
             input,
             output: BufReader::new(output),
         };
-        z.input
-            .write_all(wire::scenario_line(scenario_json.len()).as_bytes())?;
-        z.input.write_all(scenario_json.as_bytes())?;
-        z.input.flush()?;
+        let text = [
+            wire::scenario_line(scenario_json.len()).as_bytes(),
+            scenario_json.as_bytes(),
+        ]
+        .concat();
+        write_within(z.input.as_raw_fd(), &text, READY_WITHIN)?;
         match z.read_line(READY_WITHIN)? {
             Line::Ready(_) => Ok(z),
             Line::Error(e) => Err(io::Error::other(e)),
@@ -76,11 +78,17 @@ impl Zygote {
 
     /// Forks robot `id`'s process; its pid, a child of this process now.
     pub fn spawn(&mut self, id: u32) -> io::Result<libc::pid_t> {
-        self.input.write_all(wire::start_line(id).as_bytes())?;
-        self.input.flush()?;
+        write_within(
+            self.input.as_raw_fd(),
+            wire::start_line(id).as_bytes(),
+            START_WITHIN,
+        )?;
         match self.read_line(START_WITHIN)? {
-            Line::Started(i, pid) if i == id => libc::pid_t::try_from(pid)
-                .map_err(|_| io::Error::other(format!("pid {pid} out of range"))),
+            Line::Started(i, pid) if i == id => match libc::pid_t::try_from(pid) {
+                // 0 or 1 would make a kill reach the process group or init.
+                Ok(p) if p > 1 => Ok(p),
+                _ => Err(io::Error::other(format!("pid {pid} is not a robot's"))),
+            },
             Line::Error(e) => Err(io::Error::other(e)),
             other => Err(io::Error::other(format!(
                 "expected `started {id}`, got {other:?}"
@@ -122,14 +130,53 @@ fn become_subreaper() -> io::Result<()> {
     Ok(())
 }
 
+/// Writes all of `bytes` to the pipe `fd` within `within` (a zygote that
+/// does not read must not hold the coordinator).
+fn write_within(fd: libc::c_int, bytes: &[u8], within: Duration) -> io::Result<()> {
+    let end = Instant::now() + within;
+    // SAFETY: fcntl on a descriptor we own.
+    unsafe {
+        let flags = libc::fcntl(fd, libc::F_GETFL);
+        libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK);
+    }
+    let mut rest = bytes;
+    while !rest.is_empty() {
+        wait_for(
+            fd,
+            libc::POLLOUT,
+            end.saturating_duration_since(Instant::now()),
+        )?;
+        // SAFETY: a write from a live slice to a descriptor we own.
+        let n = unsafe { libc::write(fd, rest.as_ptr().cast(), rest.len()) };
+        if n < 0 {
+            let e = io::Error::last_os_error();
+            if !matches!(
+                e.kind(),
+                io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted
+            ) {
+                return Err(e);
+            }
+            continue;
+        }
+        rest = &rest[n as usize..];
+    }
+    Ok(())
+}
+
 /// Waits until `fd` is readable, at most `within`.
 fn wait_readable(fd: libc::c_int, within: Duration) -> io::Result<()> {
+    wait_for(fd, libc::POLLIN, within)
+}
+
+/// Waits until `fd` has `events` (or an error or hang-up), at most
+/// `within`.
+fn wait_for(fd: libc::c_int, events: libc::c_short, within: Duration) -> io::Result<()> {
     let end = Instant::now() + within;
     loop {
         let left = end.saturating_duration_since(Instant::now());
         let mut p = libc::pollfd {
             fd,
-            events: libc::POLLIN,
+            events,
             revents: 0,
         };
         let ms = left.as_millis().min(i32::MAX as u128) as libc::c_int;

@@ -78,7 +78,7 @@ pub const TABLE: &[ExitCode] = &[
     },
     ExitCode {
         code: 5,
-        coordinator: "shared-memory failure, the run id is in use by a live coordinator, or a file under the run's names is not this user's (the message names it)",
+        coordinator: "shared-memory failure, the run id is in use by a live coordinator, a file under the run's names is not this user's (the message names it), or the robot zygote failed to start a robot (`--spawn-exec` avoids it)",
         robot: "shared-memory failure, the robot id is already taken by a live process, or a file under the run's names is not this user's",
     },
     ExitCode {
@@ -174,7 +174,8 @@ pub mod coordinator {
         /// viewer subscribed within `--live-wait-client`.
         JOIN_TIMEOUT = 4;
         /// Shared-memory (iceoryx2) failure, the run id is in use by a live run,
-        /// or a file under the run's names is another user's.
+        /// a file under the run's names is another user's, or the robot
+        /// zygote failed to start a robot.
         IPC = 5;
         /// The run stalled: neither the virtual agent nor the lagging robots
         /// made progress, and replanning did not help. The outputs were written.

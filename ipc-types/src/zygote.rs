@@ -61,24 +61,51 @@ pub enum Line {
     Error(String),
 }
 
-/// Parses one line (without its newline); `Err` names what is wrong.
-pub fn parse(line: &str) -> Result<Line, String> {
+/// A line that is not one of this protocol's.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum LineError {
+    /// The other end speaks another version.
+    #[error("zygote protocol {0}, this binary speaks {ZYGOTE_PROTOCOL}: use a robot-agent and a coordinator of the same version")]
+    Version(u64),
+    /// A number is missing or malformed.
+    #[error("zygote line `{line}`: word {word} is not a number in range")]
+    NotANumber {
+        /// The line.
+        line: String,
+        /// Which word (1-based).
+        word: usize,
+    },
+    /// Nothing this protocol sends.
+    #[error("zygote line `{0}` is not one of this protocol's")]
+    Unknown(String),
+}
+
+/// Parses one line (without its newline).
+pub fn parse(line: &str) -> Result<Line, LineError> {
     let words: Vec<&str> = line.split_whitespace().collect();
-    let num = |i: usize| -> Result<u64, String> {
+    let num = |i: usize| -> Result<u64, LineError> {
         words
             .get(i)
             .and_then(|w| w.parse().ok())
-            .ok_or_else(|| format!("zygote line `{line}`: word {} is not a number", i + 1))
+            .ok_or_else(|| LineError::NotANumber {
+                line: line.to_owned(),
+                word: i + 1,
+            })
     };
-    let version = || -> Result<(), String> {
+    let version = || -> Result<(), LineError> {
         match num(1)? {
             v if v == u64::from(ZYGOTE_PROTOCOL) => Ok(()),
-            v => Err(format!(
-                "zygote protocol {v}, this binary speaks {ZYGOTE_PROTOCOL}: use a robot-agent and a coordinator of the same version"
-            )),
+            v => Err(LineError::Version(v)),
         }
     };
-    let u32_at = |i: usize| num(i).and_then(|v| u32::try_from(v).map_err(|e| e.to_string()));
+    let u32_at = |i: usize| {
+        num(i).and_then(|v| {
+            u32::try_from(v).map_err(|_| LineError::NotANumber {
+                line: line.to_owned(),
+                word: i + 1,
+            })
+        })
+    };
     match words.first().copied() {
         Some("scenario") if words.len() == 3 => {
             version()?;
@@ -96,9 +123,7 @@ pub fn parse(line: &str) -> Result<Line, String> {
                 .trim()
                 .to_owned(),
         )),
-        _ => Err(format!(
-            "zygote line `{line}` is not one of this protocol's"
-        )),
+        _ => Err(LineError::Unknown(line.to_owned())),
     }
 }
 
@@ -123,9 +148,16 @@ mod tests {
     #[test]
     fn another_version_and_garbage_are_named() {
         let e = parse("ready 99 12").unwrap_err();
-        assert!(e.contains("protocol 99"), "{e}");
-        assert!(parse("start x").unwrap_err().contains("not a number"));
-        assert!(parse("hello").unwrap_err().contains("not one of"));
-        assert!(parse("started 1 99999999999").is_err());
+        assert_eq!(e, LineError::Version(99));
+        assert!(e.to_string().contains("same version"), "{e}");
+        assert!(matches!(
+            parse("start x"),
+            Err(LineError::NotANumber { word: 2, .. })
+        ));
+        assert!(matches!(parse("hello"), Err(LineError::Unknown(_))));
+        assert!(matches!(
+            parse("started 1 99999999999"),
+            Err(LineError::NotANumber { word: 3, .. })
+        ));
     }
 }

@@ -640,6 +640,40 @@ mod tests {
             .unwrap_or_else(|e| panic!("{e}"))
     }
 
+    /// The zygote's model is used only for the very text announced.
+    #[test]
+    fn a_prepared_model_is_used_only_for_the_text_it_was_compiled_from() {
+        let load = |name: &str| {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../scenarios")
+                .join(name);
+            Scenario::load(&path).expect("scenario").canonical_json()
+        };
+        let announce = |text: String| Announcement {
+            scenario_hash: Scenario::from_canonical_json(&text).expect("parse").hash(),
+            scenario: text,
+            coordinator_pid: 1,
+            wake: 0,
+        };
+        let args = Args::parse_from(["robot-agent", "--run-id", "t", "--id", "0"]);
+        let marked = || {
+            let mut p =
+                Prepared::from_canonical_json(load("narrow_passage.toml")).expect("prepare");
+            p.model.dt = 123.0;
+            p
+        };
+        let same = announce(load("narrow_passage.toml"));
+        let (_, model) = check_announcement(&args, &same, None, Some(marked())).expect("check");
+        assert_eq!(model.dt, 123.0, "the prepared model was not used");
+        let other = announce(load("self_organize_5.toml"));
+        let (sc, model) = check_announcement(&args, &other, None, Some(marked())).expect("check");
+        assert_ne!(model.dt, 123.0, "a model of another scenario was used");
+        assert_eq!(sc.robots.count, 5);
+        let mut forged = announce(load("narrow_passage.toml"));
+        forged.scenario_hash[0] ^= 1;
+        assert!(check_announcement(&args, &forged, None, Some(marked())).is_err());
+    }
+
     #[test]
     fn a_snapshot_whose_header_fails_its_checksum_is_not_acted_on() {
         assert!(matches!(turn_on(false), Turn::Step(1, _)));

@@ -49,7 +49,7 @@ pub(crate) fn serve(args: &Args, hook: &mut Hook<'_>) -> i32 {
                 Err(e) => wire::error_line(&format!("cannot start robot {id}: {e}")),
             },
             Ok(other) => wire::error_line(&format!("unexpected {other:?}")),
-            Err(e) => wire::error_line(&e),
+            Err(e) => wire::error_line(&e.to_string()),
         };
         if reply(&answer).is_err() {
             return exit::OK;
@@ -70,7 +70,7 @@ fn read_scenario(input: &mut impl BufRead) -> Result<Prepared, String> {
     input
         .read_line(&mut line)
         .map_err(|e| format!("zygote: reading the scenario line: {e}"))?;
-    let Line::Scenario(len) = wire::parse(line.trim_end())? else {
+    let Line::Scenario(len) = wire::parse(line.trim_end()).map_err(|e| e.to_string())? else {
         return Err(format!(
             "zygote: expected the scenario line, got `{}`",
             line.trim_end()
@@ -93,6 +93,13 @@ fn start(
     prepared: &mut Option<Prepared>,
     id: u32,
 ) -> io::Result<u32> {
+    // A fork copies only the calling thread: the robot would inherit any
+    // other thread's locks held, and none of its threads.
+    if threads() != Some(1) {
+        return Err(io::Error::other(
+            "the zygote is not single-threaded, so it cannot fork robots",
+        ));
+    }
     let mut fds = [0; 2];
     // SAFETY: pipe2 fills `fds`.
     if unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) } != 0 {
@@ -174,7 +181,9 @@ fn become_robot(
         if null < 0 || libc::dup2(null, 0) != 0 || libc::dup2(null, 1) != 1 {
             libc::_exit(exit::IPC);
         }
-        libc::syscall(libc::SYS_close_range, 3u32, u32::MAX, 0u32);
+        if libc::syscall(libc::SYS_close_range, 3u32, u32::MAX, 0u32) != 0 {
+            close_from_3();
+        }
     }
     // Shown as the robot it is (the zygote's arguments with this id, less
     // `--zygote`): `ps`, `pgrep -f` and the fault scripts find it by them.
@@ -184,6 +193,30 @@ fn become_robot(
     args.zygote = false;
     let code = exit_code(&args, run_prepared(&args, hook, prepared.take()));
     std::process::exit(code)
+}
+
+/// The number of this process's threads (`/proc/self/status`).
+fn threads() -> Option<usize> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("Threads:"))?;
+    line["Threads:".len()..].trim().parse().ok()
+}
+
+/// Closes every descriptor from 3 on, listed in `/proc/self/fd` (kernels
+/// before 5.9 have no `close_range`).
+fn close_from_3() {
+    let Ok(dir) = std::fs::read_dir("/proc/self/fd") else {
+        return;
+    };
+    let fds: Vec<libc::c_int> = dir
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+        .filter(|&fd| fd > 2)
+        .collect();
+    for fd in fds {
+        // SAFETY: closing descriptors of this process, which holds nothing
+        // that uses them (the directory's own is already closed).
+        unsafe { libc::close(fd) };
+    }
 }
 
 /// The arguments after `argv[0]` of a robot `id` started alone: the
@@ -207,16 +240,18 @@ fn robot_arguments(original: &[String], id: u32) -> String {
 
 /// Rewrites the arguments `/proc/self/cmdline` shows after `argv[0]` to
 /// `rest` (NUL-separated), in place: it fits in the memory the kernel
-/// shows, which this process's own arguments filled. Padding is NULs.
-/// Nothing is done if `/proc/self/stat` does not say where that memory is
-/// or `rest` does not fit.
+/// shows, which this process's own arguments filled. The rest is padded
+/// with NULs, which the kernel shows too (as empty arguments). Nothing is
+/// done if `/proc/self/stat` does not say where that memory is or `rest`
+/// does not fit. Afterwards `std::env::args()` reads the new text through
+/// the old offsets: read the arguments before.
 fn set_arguments(rest: &str) {
     let Some((start, end)) = argument_area() else {
         return;
     };
     // SAFETY: [start, end) is this process's argument area (the kernel's
     // arg_start and arg_end), mapped and writable on the initial stack;
-    // argv[0] is kept as it is, and nothing reads the rest after start-up.
+    // argv[0] is kept as it is, and no Rust reference points into it.
     unsafe {
         let area = std::slice::from_raw_parts_mut(start as *mut u8, end - start);
         let Some(first) = area.iter().position(|&b| b == 0) else {

@@ -427,7 +427,16 @@ pub fn long_scenario(name: &str, ticks: u64) -> TempFile {
 /// The pids of the live robot-agent processes of run `rid` (by command
 /// line; zombies, which hold nothing, are left out).
 pub fn robot_pids(rid: &RunId) -> Vec<u32> {
-    let want = format!("--run-id\0{}\0", rid.as_str());
+    agent_pids(&format!("--run-id\0{}\0", rid.as_str()))
+}
+
+/// The pid of run `rid`'s live robot zygote, if any (`--spawn`).
+pub fn zygote_pids(rid: &RunId) -> Vec<u32> {
+    agent_pids(&format!("--zygote-of-run\0{}\0", rid.as_str()))
+}
+
+/// Live robot-agent processes whose command line holds `want`.
+fn agent_pids(want: &str) -> Vec<u32> {
     let zombie = |pid: u32| {
         std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
             s.rsplit(')')
@@ -441,7 +450,7 @@ pub fn robot_pids(rid: &RunId) -> Vec<u32> {
         .filter(|&pid| {
             std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|c| {
                 let c = String::from_utf8_lossy(&c);
-                c.contains("robot-agent") && c.contains(&want)
+                c.contains("robot-agent") && c.contains(want)
             }) && !zombie(pid)
         })
         .collect()

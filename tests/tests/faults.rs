@@ -84,6 +84,8 @@ fn restarted_robot_rejoins_and_the_pentagon_comes_back() {
     assert_eq!(m["trace_digest"], reference(&sc, &faults)["trace_digest"]);
     assert_eq!(m["runtime"]["rejoins"][0]["robot"], 1);
     assert_eq!(m["runtime"]["rejoins"][0]["tick"], 3000);
+    // The restart is forked from the zygote too.
+    assert_eq!(m["runtime"]["forked"], 6, "{:#}", m["runtime"]);
     assert_eq!(m["formation"]["final_members"], 5);
     let last = m["membership"].as_array().unwrap().last().unwrap().clone();
     assert_eq!(last["members"], 5);

@@ -41,8 +41,10 @@ fn narrow_passage_spawned_matches_simulate_bit_for_bit() {
     for (id, code) in m["runtime"]["robot_exit_codes"].as_object().unwrap() {
         assert_eq!(code, 0, "robot {id} exit code");
     }
-    // Forked from the robot zygote, each its own process.
+    // Forked from the robot zygote, each its own process; the zygote
+    // ends with the run.
     assert_eq!(m["runtime"]["forked"], 5, "{:#}", m["runtime"]);
+    assert_eq!(zygote_pids(&rid), Vec::<u32>::new());
     assert!(out.join("trace.csv").is_file() && out.join("ticks.csv").is_file());
     assert_clean(&rid);
 }
