@@ -4,7 +4,7 @@
 use crate::exit;
 use crate::failure::Failure;
 use crate::spawn::{c_string, RobotProcess};
-use crate::zygote::Zygote;
+use crate::zygote::{SpawnError, Zygote};
 use ipc_types::RunId;
 use std::collections::BTreeMap;
 use std::ffi::CString;
@@ -83,9 +83,10 @@ impl Supervisor {
     }
 
     /// Robot `id`'s pid, forked by the zygote (started at the first call);
-    /// `None` when there is none. A zygote that cannot start leaves every
-    /// robot to an exec of its own; one that fails once asked may have
-    /// forked the robot already, so that fails the run rather than start a
+    /// `None` when there is none. A zygote that cannot start, or is gone or
+    /// refuses before forking, leaves this and every later robot to an exec
+    /// of its own. One that was asked and then gave no valid answer may have
+    /// forked the robot already: that fails the run rather than start a
     /// second process of the same id.
     fn fork_from_zygote(&mut self, id: u32) -> Result<Option<libc::pid_t>, Failure> {
         if let ZygoteState::Due(json) = &self.zygote {
@@ -104,15 +105,23 @@ impl Supervisor {
         let ZygoteState::Running(z) = &mut self.zygote else {
             return Ok(None);
         };
-        z.spawn(id).map(Some).map_err(|e| {
-            self.zygote = ZygoteState::Off;
-            Failure::new(
-                exit::IPC,
-                anyhow::anyhow!(
-                    "the robot zygote failed to start robot {id}: {e} (run with --spawn-exec to start each robot with its own exec)"
-                ),
-            )
-        })
+        match z.spawn(id) {
+            Ok(pid) => Ok(Some(pid)),
+            Err(e @ (SpawnError::NotAsked(_) | SpawnError::Refused(_))) => {
+                tracing::warn!(robot = id, error = %e, "the robot zygote failed; every robot from now on starts with its own exec");
+                self.zygote = ZygoteState::Off;
+                Ok(None)
+            }
+            Err(e @ SpawnError::Asked(_)) => {
+                self.zygote = ZygoteState::Off;
+                Err(Failure::new(
+                    exit::IPC,
+                    anyhow::anyhow!(
+                        "the robot zygote failed to start robot {id}: {e} (run with --spawn-exec to start each robot with its own exec)"
+                    ),
+                ))
+            }
+        }
     }
 
     /// Starts robot `id` with an exec of its own.

@@ -17,6 +17,20 @@ const READY_WITHIN: Duration = Duration::from_secs(30);
 /// How long one robot's fork may take.
 const START_WITHIN: Duration = Duration::from_secs(10);
 
+/// Why the zygote did not start a robot.
+#[derive(Debug, thiserror::Error)]
+pub enum SpawnError {
+    /// The request did not reach it (it is gone): no robot was forked.
+    #[error("the zygote is gone: {0}")]
+    NotAsked(io::Error),
+    /// It answered that it could not fork: no robot was forked.
+    #[error("{0}")]
+    Refused(String),
+    /// It was asked, and then gave no valid answer: the robot may exist.
+    #[error("{0}")]
+    Asked(io::Error),
+}
+
 /// A running zygote.
 #[derive(Debug)]
 pub struct Zygote {
@@ -77,22 +91,26 @@ impl Zygote {
     }
 
     /// Forks robot `id`'s process; its pid, a child of this process now.
-    pub fn spawn(&mut self, id: u32) -> io::Result<libc::pid_t> {
+    pub fn spawn(&mut self, id: u32) -> Result<libc::pid_t, SpawnError> {
         write_within(
             self.input.as_raw_fd(),
             wire::start_line(id).as_bytes(),
             START_WITHIN,
-        )?;
-        match self.read_line(START_WITHIN)? {
+        )
+        .map_err(SpawnError::NotAsked)?;
+        let answer = self.read_line(START_WITHIN).map_err(SpawnError::Asked)?;
+        match answer {
             Line::Started(i, pid) if i == id => match libc::pid_t::try_from(pid) {
                 // 0 or 1 would make a kill reach the process group or init.
                 Ok(p) if p > 1 => Ok(p),
-                _ => Err(io::Error::other(format!("pid {pid} is not a robot's"))),
+                _ => Err(SpawnError::Asked(io::Error::other(format!(
+                    "pid {pid} is not a robot's"
+                )))),
             },
-            Line::Error(e) => Err(io::Error::other(e)),
-            other => Err(io::Error::other(format!(
+            Line::Error(e) => Err(SpawnError::Refused(e)),
+            other => Err(SpawnError::Asked(io::Error::other(format!(
                 "expected `started {id}`, got {other:?}"
-            ))),
+            )))),
         }
     }
 

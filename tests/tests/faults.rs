@@ -94,6 +94,42 @@ fn restarted_robot_rejoins_and_the_pentagon_comes_back() {
     assert_clean(&rid);
 }
 
+/// A zygote that is gone when a restart is due leaves the restart to an
+/// exec of its own, and the run goes on as planned.
+#[test]
+fn a_restart_after_the_zygote_died_starts_the_robot_with_exec() {
+    let sc = long_scenario("self_organize_5.toml", 60_000);
+    let faults = ["--kill", "1@800", "--restart", "1@50000"];
+    let out = temp_dir("zygdead");
+    let rid = run_id("zd");
+    let mut c = coordinator_run(&sc, &out, rid.as_str());
+    c.arg("--spawn").arg("--no-trace").args(faults);
+    let child = start(&mut c);
+    // Once the five robots are up (forked), the zygote goes.
+    let end = Instant::now() + Duration::from_secs(30);
+    let zygote = loop {
+        match zygote_pids(&rid).first() {
+            Some(&pid) if robot_pids(&rid).len() == 5 => break pid,
+            _ => {}
+        }
+        assert!(
+            Instant::now() < end,
+            "no zygote and five robots of run {rid} seen"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    signal(zygote, libc::SIGKILL);
+    let r = finish(child, "coordinator".into(), T);
+    r.expect_code(0);
+    assert!(r.stderr.contains("the robot zygote failed"), "{}", r.stderr);
+    let m = metrics(&out);
+    assert_eq!(m["trace_digest"], reference(&sc, &faults)["trace_digest"]);
+    assert_eq!(m["runtime"]["rejoins"][0]["robot"], 1, "{:#}", m["runtime"]);
+    // The five first robots were forked; the restart had an exec.
+    assert_eq!(m["runtime"]["forked"], 5, "{:#}", m["runtime"]);
+    assert_clean(&rid);
+}
+
 /// Each crash of a robot process uses up one entry of its report
 /// blackboard (iceoryx2 keeps a crashed writer's entry taken): a robot id
 /// killed three times takes a fresh entry at each restart and still rejoins.
