@@ -117,7 +117,7 @@ impl Zygote {
     /// The next line, waiting at most `within`.
     fn read_line(&mut self, within: Duration) -> io::Result<Line> {
         if self.output.buffer().is_empty() {
-            wait_readable(self.output.get_ref().as_raw_fd(), within)?;
+            wait_for(self.output.get_ref().as_raw_fd(), libc::POLLIN, within)?;
         }
         let mut line = String::new();
         if self.output.read_line(&mut line)? == 0 {
@@ -179,11 +179,6 @@ fn write_within(fd: libc::c_int, bytes: &[u8], within: Duration) -> io::Result<(
         rest = &rest[n as usize..];
     }
     Ok(())
-}
-
-/// Waits until `fd` is readable, at most `within`.
-fn wait_readable(fd: libc::c_int, within: Duration) -> io::Result<()> {
-    wait_for(fd, libc::POLLIN, within)
 }
 
 /// Waits until `fd` has `events` (or an error or hang-up), at most
