@@ -326,18 +326,21 @@ fn open_iceoryx2(cfg: &RunConfig) -> Result<Iceoryx2Coordinator, Failure> {
     if left.dead_nodes + left.files > 0 {
         tracing::info!(run = %cfg.run, dead_nodes = left.dead_nodes, files = left.files, "removed leftovers of an earlier run with this id");
     }
-    let announcement = announcement(cfg);
+    let announcement = cfg.announcement();
     let capacity = cfg.scenario.robots.count;
     Iceoryx2Coordinator::open(&cfg.run, capacity, cfg.wake.mode(), &announcement).map_err(ipc)
 }
 
-/// What `cfg`'s coordinator announces to its robots.
-fn announcement(cfg: &RunConfig) -> Announcement {
-    Announcement {
-        scenario: cfg.scenario.canonical_json(),
-        scenario_hash: cfg.scenario.hash(),
-        coordinator_pid: std::process::id(),
-        wake: cfg.wake.mode() as u32,
+impl RunConfig {
+    /// What this run's coordinator announces to its robots (over the
+    /// transport, and to the robot zygote).
+    pub fn announcement(&self) -> Announcement {
+        Announcement {
+            scenario: self.scenario.canonical_json(),
+            scenario_hash: self.scenario.hash(),
+            coordinator_pid: std::process::id(),
+            wake: self.wake.mode() as u32,
+        }
     }
 }
 
@@ -347,7 +350,7 @@ fn open_zenoh(
     listen: &str,
     config: Option<&std::path::Path>,
 ) -> Result<ZenohCoordinator, Failure> {
-    let announcement = announcement(cfg);
+    let announcement = cfg.announcement();
     let capacity = cfg.scenario.robots.count;
     ZenohCoordinator::open(&cfg.run, capacity, listen, config, &announcement)
         .map_err(|e| Failure::new(exit::IPC, e))

@@ -151,7 +151,7 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
             cfg,
             link: Some(link),
             spawned: cfg.robot_bin.as_deref().map(|bin| {
-                let zygote = (!cfg.spawn_exec).then(|| cfg.scenario.canonical_json());
+                let zygote = (!cfg.spawn_exec).then(|| cfg.announcement());
                 Supervisor::new(bin, &cfg.run, cfg.transport.robot_args(), zygote)
             }),
             stop,

@@ -6,6 +6,7 @@ use crate::failure::Failure;
 use crate::spawn::{c_string, RobotProcess};
 use crate::zygote::{SpawnError, Zygote};
 use ipc_types::RunId;
+use runtime::transport::Announcement;
 use std::collections::BTreeMap;
 use std::ffi::CString;
 use std::path::{Path, PathBuf};
@@ -29,8 +30,8 @@ pub struct Supervisor {
 
 /// Whether robots are forked from a zygote.
 enum ZygoteState {
-    /// Not started yet: the scenario's canonical JSON it will compile.
-    Due(String),
+    /// Not started yet: the announcement it will hand its robots.
+    Due(Announcement),
     Running(Zygote),
     /// Every robot starts with an exec of its own.
     Off,
@@ -38,15 +39,15 @@ enum ZygoteState {
 
 impl Supervisor {
     /// No robots yet; [`Supervisor::spawn_one`] starts them, forked from a
-    /// zygote that compiles `zygote_scenario` (a canonical JSON) if given.
+    /// zygote that is handed `zygote_announcement` if given.
     pub fn new(
         bin: &Path,
         run: &RunId,
         extra: Vec<String>,
-        zygote_scenario: Option<String>,
+        zygote_announcement: Option<Announcement>,
     ) -> Supervisor {
         Supervisor {
-            zygote: zygote_scenario.map_or(ZygoteState::Off, ZygoteState::Due),
+            zygote: zygote_announcement.map_or(ZygoteState::Off, ZygoteState::Due),
             forked: 0,
             children: BTreeMap::new(),
             codes: BTreeMap::new(),
@@ -89,10 +90,10 @@ impl Supervisor {
     /// forked the robot already: that fails the run rather than start a
     /// second process of the same id.
     fn fork_from_zygote(&mut self, id: u32) -> Result<Option<libc::pid_t>, Failure> {
-        if let ZygoteState::Due(json) = &self.zygote {
+        if let ZygoteState::Due(announced) = &self.zygote {
             let started = self.argv(0).and_then(|(bin, args)| {
                 mark_cloexec_from(3);
-                Zygote::start(&bin, &args, &self.env, json)
+                Zygote::start(&bin, &args, &self.env, announced)
             });
             self.zygote = match started {
                 Ok(z) => ZygoteState::Running(z),

@@ -5,6 +5,7 @@
 //! signalled like robots it started itself.
 
 use ipc_types::zygote::{self as wire, Line};
+use runtime::transport::Announcement;
 use std::ffi::{CString, OsStr};
 use std::io::{self, BufRead, BufReader};
 use std::os::fd::AsRawFd;
@@ -41,13 +42,13 @@ pub struct Zygote {
 
 impl Zygote {
     /// Starts `program` with `args` and `--zygote`, in the environment
-    /// `env` (`NAME=value`), and hands it the scenario's canonical JSON;
-    /// returns once it has compiled it.
+    /// `env` (`NAME=value`), and hands it the run's announcement; returns
+    /// once it has compiled the scenario.
     pub fn start(
         program: &CString,
         args: &[CString],
         env: &[CString],
-        scenario_json: &str,
+        announced: &Announcement,
     ) -> io::Result<Zygote> {
         become_subreaper()?;
         let os = |c: &CString| OsStr::from_bytes(c.as_bytes()).to_owned();
@@ -78,8 +79,8 @@ impl Zygote {
             output: BufReader::new(output),
         };
         let text = [
-            wire::scenario_line(scenario_json.len()).as_bytes(),
-            scenario_json.as_bytes(),
+            wire::announce_line(&announced.header()).as_bytes(),
+            announced.scenario.as_bytes(),
         ]
         .concat();
         write_within(z.input.as_raw_fd(), &text, READY_WITHIN)?;

@@ -388,7 +388,7 @@ impl ReportHeader {
 ///
 /// Layout (56 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4
 /// `coordinator_pid`, 8 `wake`, 12 `_reserved`, 16 `scenario_hash`, 48 `len`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[type_name("fpf::v6::AnnounceHeader")]
 #[repr(C)]
 pub struct AnnounceHeader {

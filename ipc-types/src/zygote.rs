@@ -8,8 +8,10 @@
 //! Each robot is still its own process, with its own iceoryx2 node created
 //! after the fork, and a child of the coordinator (a child subreaper).
 //!
-//! 1. Coordinator: [`scenario_line`] with the canonical JSON's length,
-//!    then the JSON's bytes.
+//! 1. Coordinator: [`announce_line`], the run's announcement (the
+//!    [`AnnounceHeader`] the announce service carries), then the canonical
+//!    JSON's bytes. A robot forked from the zygote takes it as its
+//!    announcement and does not subscribe to the announce service.
 //! 2. Zygote: [`ready_line`] once the model is compiled (or an `error`
 //!    line, then it exits).
 //! 3. Coordinator, per robot: [`start_line`]. Zygote:
@@ -17,13 +19,23 @@
 //!
 //! End of its stdin ends the zygote; its robots live on.
 
-/// The version of these lines; both ends refuse any other.
-pub const ZYGOTE_PROTOCOL: u32 = 1;
+use crate::common::hex;
+use crate::wire::{AnnounceHeader, SCENARIO_HASH_LEN};
 
-/// The first line the coordinator writes: the canonical scenario's length
-/// in bytes (the bytes follow).
-pub fn scenario_line(len: usize) -> String {
-    format!("scenario {ZYGOTE_PROTOCOL} {len}\n")
+/// The version of these lines; both ends refuse any other.
+pub const ZYGOTE_PROTOCOL: u32 = 2;
+
+/// The first line the coordinator writes: the announcement's header, whose
+/// `len` bytes of canonical scenario JSON follow.
+pub fn announce_line(h: &AnnounceHeader) -> String {
+    format!(
+        "announce {ZYGOTE_PROTOCOL} {} {} {} {} {}\n",
+        h.protocol_version,
+        h.coordinator_pid,
+        h.wake,
+        hex(&h.scenario_hash),
+        h.len
+    )
 }
 
 /// The zygote's answer once it can start robots.
@@ -49,8 +61,8 @@ pub fn error_line(what: &str) -> String {
 /// A line either end reads.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Line {
-    /// [`scenario_line`]: the number of bytes that follow.
-    Scenario(usize),
+    /// [`announce_line`]: the announcement, whose `len` bytes follow.
+    Announce(AnnounceHeader),
     /// [`ready_line`]: the zygote's pid.
     Ready(u32),
     /// [`start_line`]: a robot id.
@@ -67,7 +79,7 @@ pub enum LineError {
     /// The other end speaks another version.
     #[error("zygote protocol {0}, this binary speaks {ZYGOTE_PROTOCOL}: use a robot-agent and a coordinator of the same version")]
     Version(u64),
-    /// A number is missing or malformed.
+    /// A number (or the hash's hex digits) is missing or malformed.
     #[error("zygote line `{line}`: word {word} is not a number in range")]
     NotANumber {
         /// The line.
@@ -107,9 +119,19 @@ pub fn parse(line: &str) -> Result<Line, LineError> {
         })
     };
     match words.first().copied() {
-        Some("scenario") if words.len() == 3 => {
+        Some("announce") if words.len() == 7 => {
             version()?;
-            Ok(Line::Scenario(num(2)? as usize))
+            Ok(Line::Announce(AnnounceHeader {
+                protocol_version: u32_at(2)?,
+                coordinator_pid: u32_at(3)?,
+                wake: u32_at(4)?,
+                _reserved: 0,
+                scenario_hash: parse_hash(words[5]).ok_or_else(|| LineError::NotANumber {
+                    line: line.to_owned(),
+                    word: 6,
+                })?,
+                len: num(6)?,
+            }))
         }
         Some("ready") if words.len() == 3 => {
             version()?;
@@ -127,14 +149,35 @@ pub fn parse(line: &str) -> Result<Line, LineError> {
     }
 }
 
+/// A scenario hash from its lower-case hex ([`hex`]'s form).
+fn parse_hash(word: &str) -> Option<[u8; SCENARIO_HASH_LEN]> {
+    let digits = word.as_bytes();
+    if digits.len() != 2 * SCENARIO_HASH_LEN {
+        return None;
+    }
+    let mut out = [0u8; SCENARIO_HASH_LEN];
+    for (o, pair) in out.iter_mut().zip(digits.chunks(2)) {
+        *o = u8::from_str_radix(std::str::from_utf8(pair).ok()?, 16).ok()?;
+    }
+    Some(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn every_line_reads_back_as_written() {
+        let header = AnnounceHeader {
+            protocol_version: 6,
+            coordinator_pid: 4242,
+            wake: 2,
+            _reserved: 0,
+            scenario_hash: std::array::from_fn(|i| (i * 37) as u8),
+            len: 1234,
+        };
         let cases = [
-            (scenario_line(1234), Line::Scenario(1234)),
+            (announce_line(&header), Line::Announce(header)),
             (ready_line(77), Line::Ready(77)),
             (start_line(4095), Line::Start(4095)),
             (started_line(3, 9001), Line::Started(3, 9001)),
@@ -155,6 +198,16 @@ mod tests {
             Err(LineError::NotANumber { word: 2, .. })
         ));
         assert!(matches!(parse("hello"), Err(LineError::Unknown(_))));
+        let short_hash = format!("announce {ZYGOTE_PROTOCOL} 6 1 2 abcd 10");
+        assert!(matches!(
+            parse(&short_hash),
+            Err(LineError::NotANumber { word: 6, .. })
+        ));
+        let bad_hex = format!("announce {ZYGOTE_PROTOCOL} 6 1 2 {} 10", "zz".repeat(32));
+        assert!(matches!(
+            parse(&bad_hex),
+            Err(LineError::NotANumber { word: 6, .. })
+        ));
         assert!(matches!(
             parse("started 1 99999999999"),
             Err(LineError::NotANumber { word: 3, .. })

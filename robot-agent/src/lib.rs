@@ -242,7 +242,9 @@ fn expected_hash(args: &Args) -> Result<Option<[u8; 32]>, AgentError> {
 }
 
 /// The handshake over iceoryx2: the node and the id lock, the
-/// announcement and its checks, the ports, and the hello.
+/// announcement and its checks, the ports, and the hello. A robot forked
+/// from the zygote takes the zygote's announcement, which the coordinator
+/// handed it over a pipe, and does not subscribe to the announce service.
 fn join_iceoryx2(
     args: &Args,
     run: &RunId,
@@ -251,8 +253,15 @@ fn join_iceoryx2(
     let expected = expected_hash(args)?;
     let node = RobotNode::create(run, args.id)?;
     let deadline = Instant::now() + Duration::from_secs_f64(args.join_timeout_s);
-    let announced = node.announcement(deadline, args.join_timeout_s)?;
-    let (scenario, model) = check_announcement(args, &announced, expected, prepared)?;
+    let (announced, scenario, model) = match prepared {
+        Some(p) => (p.announced, p.scenario, p.model),
+        None => {
+            let announced = node.announcement(deadline, args.join_timeout_s)?;
+            let (scenario, model) = compiled(&announced, None)?;
+            (announced, scenario, model)
+        }
+    };
+    check_announcement(args, &announced, expected, &scenario)?;
     let link = node.open(&announced, scenario.robots.count, deadline)?;
     let incarnation = Identity::fresh_incarnation();
     Robot::start(link, args, run, &announced, model, incarnation)
@@ -271,27 +280,42 @@ fn join_zenoh(
     let (connect, file) = (&args.connect, args.zenoh_config.as_deref());
     let node = ZenohRobotNode::connect(run, args.id, connect, file, deadline, args.join_timeout_s)?;
     let announced = node.announcement(deadline, args.join_timeout_s)?;
-    let (_, model) = check_announcement(args, &announced, expected, prepared)?;
+    let (scenario, model) = compiled(&announced, prepared)?;
+    check_announcement(args, &announced, expected, &scenario)?;
     let incarnation = Identity::fresh_incarnation();
     let link = node.open(incarnation, deadline)?;
     Robot::start(link, args, run, &announced, model, incarnation)
 }
 
-/// The announced scenario, checked against its hash, the expected
-/// scenario and this robot's id; and its model (`prepared`'s, when it was
-/// compiled from the very text announced).
+/// The announced scenario and its model: `prepared`'s when it was compiled
+/// from the very text announced, else parsed (checked against the
+/// announced hash) and compiled here.
+fn compiled(
+    announced: &Announcement,
+    prepared: Option<Prepared>,
+) -> Result<(Scenario, Model), AgentError> {
+    let same = |p: &Prepared| {
+        p.announced.scenario_hash == announced.scenario_hash
+            && p.announced.scenario == announced.scenario
+    };
+    match prepared.filter(same) {
+        Some(p) => Ok((p.scenario, p.model)),
+        None => {
+            let scenario = parse_announced(announced)?;
+            let model = robot_model(&scenario)?;
+            Ok((scenario, model))
+        }
+    }
+}
+
+/// Refuses a run whose announced scenario is not the expected one, or
+/// has no robot of this id.
 fn check_announcement(
     args: &Args,
     announced: &Announcement,
     expected: Option<[u8; 32]>,
-    prepared: Option<Prepared>,
-) -> Result<(Scenario, Model), AgentError> {
-    let prepared =
-        prepared.filter(|p| p.hash == announced.scenario_hash && p.text == announced.scenario);
-    let (scenario, model) = match prepared {
-        Some(p) => (p.scenario, Some(p.model)),
-        None => (parse_announced(announced)?, None),
-    };
+    scenario: &Scenario,
+) -> Result<(), AgentError> {
     if let Some(h) = expected.filter(|h| *h != announced.scenario_hash) {
         return Err(AgentError::Mismatch(format!(
             "scenario mismatch: {} (hash {}) is not the scenario the coordinator runs ({}, hash {}); refusing to run",
@@ -310,11 +334,7 @@ fn check_announcement(
             capacity - 1
         )));
     }
-    let model = match model {
-        Some(m) => m,
-        None => robot_model(&scenario)?,
-    };
-    Ok((scenario, model))
+    Ok(())
 }
 
 /// The announced scenario, parsed and checked against its announced hash.
@@ -340,27 +360,25 @@ fn robot_model(scenario: &Scenario) -> Result<Model, AgentError> {
         .map_err(|e| AgentError::Mismatch(format!("announced scenario is invalid: {e}")))
 }
 
-/// A scenario parsed and compiled before the robot joins (by the zygote,
-/// once for all the robots it starts); used only if the coordinator
-/// announces exactly its text.
+/// An announcement, its scenario parsed and compiled before the robot
+/// joins (by the zygote, once for all the robots it starts). Over
+/// iceoryx2 it is the robot's announcement; over Zenoh its model is used
+/// only if the coordinator announces exactly its text.
 #[derive(Debug)]
 pub struct Prepared {
-    text: String,
-    hash: [u8; 32],
+    announced: Announcement,
     scenario: Scenario,
     model: Model,
 }
 
 impl Prepared {
-    /// Parses and compiles a scenario's canonical JSON.
-    pub fn from_canonical_json(text: String) -> Result<Prepared, AgentError> {
-        let scenario = Scenario::from_canonical_json(&text).map_err(|e| {
-            AgentError::Mismatch(format!("the zygote's scenario does not parse: {e}"))
-        })?;
+    /// Parses `announced`'s scenario, checks it against its hash, and
+    /// compiles it.
+    pub fn from_announcement(announced: Announcement) -> Result<Prepared, AgentError> {
+        let scenario = parse_announced(&announced)?;
         let model = robot_model(&scenario)?;
         Ok(Prepared {
-            hash: scenario.hash(),
-            text,
+            announced,
             scenario,
             model,
         })
@@ -655,23 +673,46 @@ mod tests {
             coordinator_pid: 1,
             wake: 0,
         };
-        let args = Args::parse_from(["robot-agent", "--run-id", "t", "--id", "0"]);
         let marked = || {
-            let mut p =
-                Prepared::from_canonical_json(load("narrow_passage.toml")).expect("prepare");
+            let mut p = Prepared::from_announcement(announce(load("narrow_passage.toml")))
+                .expect("prepare");
             p.model.dt = 123.0;
             p
         };
         let same = announce(load("narrow_passage.toml"));
-        let (_, model) = check_announcement(&args, &same, None, Some(marked())).expect("check");
+        let (_, model) = compiled(&same, Some(marked())).expect("compile");
         assert_eq!(model.dt, 123.0, "the prepared model was not used");
         let other = announce(load("self_organize_5.toml"));
-        let (sc, model) = check_announcement(&args, &other, None, Some(marked())).expect("check");
+        let (sc, model) = compiled(&other, Some(marked())).expect("compile");
         assert_ne!(model.dt, 123.0, "a model of another scenario was used");
         assert_eq!(sc.robots.count, 5);
         let mut forged = announce(load("narrow_passage.toml"));
         forged.scenario_hash[0] ^= 1;
-        assert!(check_announcement(&args, &forged, None, Some(marked())).is_err());
+        assert!(compiled(&forged, Some(marked())).is_err());
+        assert!(
+            Prepared::from_announcement(forged).is_err(),
+            "the zygote compiled a text that does not match its hash"
+        );
+    }
+
+    /// A robot refuses a run of another scenario, or without its id.
+    #[test]
+    fn an_announcement_of_another_scenario_or_without_this_id_is_refused() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../scenarios/self_organize_5.toml");
+        let sc = Scenario::load(&path).expect("scenario");
+        let announced = Announcement {
+            scenario: sc.canonical_json(),
+            scenario_hash: sc.hash(),
+            coordinator_pid: 1,
+            wake: 0,
+        };
+        let args = |id: &str| Args::parse_from(["robot-agent", "--run-id", "t", "--id", id]);
+        assert!(check_announcement(&args("4"), &announced, Some(sc.hash()), &sc).is_ok());
+        let e = check_announcement(&args("5"), &announced, None, &sc).unwrap_err();
+        assert!(e.to_string().contains("--id 5 is outside"), "{e}");
+        let e = check_announcement(&args("0"), &announced, Some([7; 32]), &sc).unwrap_err();
+        assert!(e.to_string().contains("scenario mismatch"), "{e}");
     }
 
     #[test]

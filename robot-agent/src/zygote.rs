@@ -8,6 +8,7 @@
 
 use super::{exit, exit_code, run_prepared, Args, Hook, Prepared};
 use ipc_types::zygote::{self as wire, Line};
+use runtime::transport::Announcement;
 use std::io::{self, BufRead, Write};
 
 /// Serves the coordinator until its end of stdin closes; the exit code.
@@ -64,24 +65,26 @@ fn reply(line: &str) -> io::Result<()> {
     out.flush()
 }
 
-/// The first line and the scenario's text after it, compiled.
+/// The announcement line and the scenario's text after it, compiled.
 fn read_scenario(input: &mut impl BufRead) -> Result<Prepared, String> {
     let mut line = String::new();
     input
         .read_line(&mut line)
-        .map_err(|e| format!("zygote: reading the scenario line: {e}"))?;
-    let Line::Scenario(len) = wire::parse(line.trim_end()).map_err(|e| e.to_string())? else {
+        .map_err(|e| format!("zygote: reading the announcement line: {e}"))?;
+    let Line::Announce(header) = wire::parse(line.trim_end()).map_err(|e| e.to_string())? else {
         return Err(format!(
-            "zygote: expected the scenario line, got `{}`",
+            "zygote: expected the announcement line, got `{}`",
             line.trim_end()
         ));
     };
+    let len = usize::try_from(header.len).map_err(|e| format!("zygote: scenario length: {e}"))?;
     let mut text = vec![0u8; len];
     input
         .read_exact(&mut text)
         .map_err(|e| format!("zygote: reading {len} bytes of scenario: {e}"))?;
     let text = String::from_utf8(text).map_err(|e| format!("zygote: scenario: {e}"))?;
-    Prepared::from_canonical_json(text).map_err(|e| e.to_string())
+    let announced = Announcement::from_header(&header, text).map_err(|e| e.to_string())?;
+    Prepared::from_announcement(announced).map_err(|e| e.to_string())
 }
 
 /// Forks robot `id`'s process (through a middle process that exits at
@@ -275,4 +278,49 @@ fn argument_area() -> Option<(usize, usize)> {
     let start: usize = fields.get(48 - 3)?.parse().ok()?;
     let end: usize = fields.get(49 - 3)?.parse().ok()?;
     (start > 0 && end > start).then_some((start, end))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use formation::Scenario;
+    use ipc_types::{AnnounceHeader, PROTOCOL_VERSION};
+
+    /// The coordinator's first lines for `text`, with `edit` applied to
+    /// the header it would send.
+    fn input(text: &str, edit: impl FnOnce(&mut AnnounceHeader)) -> Vec<u8> {
+        let sc = Scenario::from_canonical_json(text).expect("parse");
+        let mut h = AnnounceHeader {
+            protocol_version: PROTOCOL_VERSION,
+            coordinator_pid: 4242,
+            wake: 2,
+            _reserved: 0,
+            scenario_hash: sc.hash(),
+            len: text.len() as u64,
+        };
+        edit(&mut h);
+        [wire::announce_line(&h).as_bytes(), text.as_bytes()].concat()
+    }
+
+    /// What a forked robot takes as its announcement is the coordinator's
+    /// header and text; a forged hash or another protocol is refused.
+    #[test]
+    fn the_announcement_the_zygote_hands_its_robots_is_the_coordinators() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../scenarios/self_organize_5.toml");
+        let text = Scenario::load(&path).expect("scenario").canonical_json();
+        let p = read_scenario(&mut &input(&text, |_| {})[..]).expect("read");
+        assert_eq!(p.announced.scenario, text);
+        assert_eq!((p.announced.coordinator_pid, p.announced.wake), (4242, 2));
+        assert_eq!(p.scenario.robots.count, 5);
+
+        let forged = input(&text, |h| h.scenario_hash[0] ^= 1);
+        let e = read_scenario(&mut &forged[..]).unwrap_err();
+        assert!(e.contains("does not match its announced hash"), "{e}");
+        let other = input(&text, |h| h.protocol_version += 1);
+        let e = read_scenario(&mut &other[..]).unwrap_err();
+        assert!(e.contains("use binaries of the same version"), "{e}");
+        let short = input(&text, |h| h.len -= 1);
+        assert!(read_scenario(&mut &short[..]).is_err(), "a cut text parsed");
+    }
 }

@@ -7,7 +7,7 @@
 //! A second transport implements the same two traits.
 
 use crate::codec::{SnapshotOut, WireSnapshot};
-use ipc_types::Report;
+use ipc_types::{AnnounceHeader, Report, PROTOCOL_VERSION};
 use std::time::Duration;
 
 /// Why a transport operation failed.
@@ -64,6 +64,40 @@ pub struct Announcement {
     pub coordinator_pid: u32,
     /// How robots are woken for a tick ([`ipc_types::wake::WakeMode`] as a number).
     pub wake: u32,
+}
+
+impl Announcement {
+    /// The header it travels with (this binary's protocol version).
+    pub fn header(&self) -> AnnounceHeader {
+        AnnounceHeader {
+            protocol_version: PROTOCOL_VERSION,
+            coordinator_pid: self.coordinator_pid,
+            wake: self.wake,
+            _reserved: 0,
+            scenario_hash: self.scenario_hash,
+            len: self.scenario.len() as u64,
+        }
+    }
+
+    /// The announcement `header` and its `scenario` text carry, if they
+    /// speak this binary's protocol.
+    pub fn from_header(
+        h: &AnnounceHeader,
+        scenario: String,
+    ) -> Result<Announcement, TransportError> {
+        if h.protocol_version != PROTOCOL_VERSION {
+            return Err(TransportError::Mismatch(format!(
+                "the coordinator speaks protocol {}, this robot-agent speaks {PROTOCOL_VERSION}: use binaries of the same version",
+                h.protocol_version
+            )));
+        }
+        Ok(Announcement {
+            scenario,
+            scenario_hash: h.scenario_hash,
+            coordinator_pid: h.coordinator_pid,
+            wake: h.wake,
+        })
+    }
 }
 
 /// The coordinator's end of a transport.

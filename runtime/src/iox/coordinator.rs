@@ -27,7 +27,7 @@ use ipc_types::wake::{WakeMode, WakePage};
 use ipc_types::{
     announce_service, done_event, node_builder_keeping, remove_run_leftovers, report_service,
     run_config, seqlock, snapshot_service, tick_event, AnnounceHeader, Report, ReportHeader,
-    RobotSlot, RunId, SnapshotHeader, PROTOCOL_VERSION,
+    RobotSlot, RunId, SnapshotHeader,
 };
 use std::time::{Duration, Instant};
 
@@ -467,14 +467,7 @@ fn announce(
     let mut sample = publisher
         .loan_slice_uninit(text.len())
         .map_err(E::ipc("loan announce"))?;
-    *sample.user_header_mut() = AnnounceHeader {
-        protocol_version: PROTOCOL_VERSION,
-        coordinator_pid: a.coordinator_pid,
-        wake: a.wake,
-        _reserved: 0,
-        scenario_hash: a.scenario_hash,
-        len: text.len() as u64,
-    };
+    *sample.user_header_mut() = a.header();
     let sample = sample.write_from_slice(text);
     sample.send().map_err(E::ipc("send announce"))?;
     Ok(publisher)

@@ -123,19 +123,8 @@ impl RobotNode {
         let mut backoff = Backoff::new();
         loop {
             if let Some(sample) = sub.receive().map_err(E::ipc("announce receive"))? {
-                let h = *sample.user_header();
-                if h.protocol_version != PROTOCOL_VERSION {
-                    return Err(E::Mismatch(format!(
-                        "the coordinator speaks protocol {}, this robot-agent speaks {PROTOCOL_VERSION}: use binaries of the same version",
-                        h.protocol_version
-                    )));
-                }
-                return Ok(Announcement {
-                    scenario: String::from_utf8_lossy(sample.payload()).into_owned(),
-                    scenario_hash: h.scenario_hash,
-                    coordinator_pid: h.coordinator_pid,
-                    wake: h.wake,
-                });
+                let text = String::from_utf8_lossy(sample.payload()).into_owned();
+                return Announcement::from_header(sample.user_header(), text);
             }
             if Instant::now() >= deadline {
                 return Err(no_coordinator());
