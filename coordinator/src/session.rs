@@ -29,10 +29,10 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
 
 /// Spawned robots start in batches, with the announcement's connections
-/// updated and hellos read in between: robots that started early get the
-/// scenario at once instead of polling while all N are spawned (at
+/// updated and hellos read in between: robots started with an exec get
+/// the scenario at once instead of polling while all N are spawned (at
 /// N = 2048, spawning all first left 591 robots without the announcement
-/// after 120 s).
+/// after 120 s), and the hellos of forked ones are taken as they come.
 const SPAWN_BATCH: u32 = 32;
 
 /// The longest wait for reports before the coordinator looks for dead

@@ -30,7 +30,9 @@ pub struct Supervisor {
 
 /// Whether robots are forked from a zygote.
 enum ZygoteState {
-    /// Not started yet: the announcement it will hand its robots.
+    /// Not started yet: the announcement it will hand its robots. It is
+    /// started at the first robot, once the run's services exist: a
+    /// forked robot opens them at once, with no announcement to wait for.
     Due(Announcement),
     Running(Zygote),
     /// Every robot starts with an exec of its own.

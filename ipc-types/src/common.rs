@@ -72,6 +72,25 @@ pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// The `N` bytes whose [`hex`] is `text`; `None` for anything else
+/// (another length, upper case, a sign).
+pub fn from_hex<const N: usize>(text: &str) -> Option<[u8; N]> {
+    let digit = |c: u8| match c {
+        b'0'..=b'9' => Some(c - b'0'),
+        b'a'..=b'f' => Some(c - b'a' + 10),
+        _ => None,
+    };
+    let digits = text.as_bytes();
+    if digits.len() != 2 * N {
+        return None;
+    }
+    let mut out = [0u8; N];
+    for (o, pair) in out.iter_mut().zip(digits.chunks(2)) {
+        *o = digit(pair[0])? << 4 | digit(pair[1])?;
+    }
+    Some(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -94,6 +113,10 @@ mod tests {
     #[test]
     fn hex_is_lower_case_pairs() {
         assert_eq!(hex(&[0, 15, 255]), "000fff");
+        assert_eq!(from_hex::<3>("000fff"), Some([0, 15, 255]));
+        for bad in ["000FFF", "+0ffff", "000ff", "000fffa", "0g0fff"] {
+            assert_eq!(from_hex::<3>(bad), None, "{bad}");
+        }
     }
 }
 

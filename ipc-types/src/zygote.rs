@@ -10,8 +10,8 @@
 //!
 //! 1. Coordinator: [`announce_line`], the run's announcement (the
 //!    [`AnnounceHeader`] the announce service carries), then the canonical
-//!    JSON's bytes. A robot forked from the zygote takes it as its
-//!    announcement and does not subscribe to the announce service.
+//!    JSON's bytes. Over iceoryx2 a robot forked from the zygote takes it
+//!    as its announcement and does not subscribe to the announce service.
 //! 2. Zygote: [`ready_line`] once the model is compiled (or an `error`
 //!    line, then it exits).
 //! 3. Coordinator, per robot: [`start_line`]. Zygote:
@@ -19,8 +19,8 @@
 //!
 //! End of its stdin ends the zygote; its robots live on.
 
-use crate::common::hex;
-use crate::wire::{AnnounceHeader, SCENARIO_HASH_LEN};
+use crate::common::{from_hex, hex};
+use crate::wire::AnnounceHeader;
 
 /// The version of these lines; both ends refuse any other.
 pub const ZYGOTE_PROTOCOL: u32 = 2;
@@ -79,7 +79,7 @@ pub enum LineError {
     /// The other end speaks another version.
     #[error("zygote protocol {0}, this binary speaks {ZYGOTE_PROTOCOL}: use a robot-agent and a coordinator of the same version")]
     Version(u64),
-    /// A number (or the hash's hex digits) is missing or malformed.
+    /// A number is missing or malformed.
     #[error("zygote line `{line}`: word {word} is not a number in range")]
     NotANumber {
         /// The line.
@@ -87,6 +87,9 @@ pub enum LineError {
         /// Which word (1-based).
         word: usize,
     },
+    /// The scenario hash is not 64 lower-case hex digits.
+    #[error("zygote line `{0}`: word 6 is not a scenario hash (64 lower-case hex digits)")]
+    Hash(String),
     /// Nothing this protocol sends.
     #[error("zygote line `{0}` is not one of this protocol's")]
     Unknown(String),
@@ -118,25 +121,21 @@ pub fn parse(line: &str) -> Result<Line, LineError> {
             })
         })
     };
+    // A versioned line of another version is named as such, whatever
+    // else it holds.
+    if matches!(words.first(), Some(&("announce" | "scenario" | "ready"))) {
+        version()?;
+    }
     match words.first().copied() {
-        Some("announce") if words.len() == 7 => {
-            version()?;
-            Ok(Line::Announce(AnnounceHeader {
-                protocol_version: u32_at(2)?,
-                coordinator_pid: u32_at(3)?,
-                wake: u32_at(4)?,
-                _reserved: 0,
-                scenario_hash: parse_hash(words[5]).ok_or_else(|| LineError::NotANumber {
-                    line: line.to_owned(),
-                    word: 6,
-                })?,
-                len: num(6)?,
-            }))
-        }
-        Some("ready") if words.len() == 3 => {
-            version()?;
-            Ok(Line::Ready(u32_at(2)?))
-        }
+        Some("announce") if words.len() == 7 => Ok(Line::Announce(AnnounceHeader {
+            protocol_version: u32_at(2)?,
+            coordinator_pid: u32_at(3)?,
+            wake: u32_at(4)?,
+            _reserved: 0,
+            scenario_hash: from_hex(words[5]).ok_or_else(|| LineError::Hash(line.to_owned()))?,
+            len: num(6)?,
+        })),
+        Some("ready") if words.len() == 3 => Ok(Line::Ready(u32_at(2)?)),
         Some("start") if words.len() == 2 => Ok(Line::Start(u32_at(1)?)),
         Some("started") if words.len() == 3 => Ok(Line::Started(u32_at(1)?, u32_at(2)?)),
         Some("error") => Ok(Line::Error(
@@ -147,19 +146,6 @@ pub fn parse(line: &str) -> Result<Line, LineError> {
         )),
         _ => Err(LineError::Unknown(line.to_owned())),
     }
-}
-
-/// A scenario hash from its lower-case hex ([`hex`]'s form).
-fn parse_hash(word: &str) -> Option<[u8; SCENARIO_HASH_LEN]> {
-    let digits = word.as_bytes();
-    if digits.len() != 2 * SCENARIO_HASH_LEN {
-        return None;
-    }
-    let mut out = [0u8; SCENARIO_HASH_LEN];
-    for (o, pair) in out.iter_mut().zip(digits.chunks(2)) {
-        *o = u8::from_str_radix(std::str::from_utf8(pair).ok()?, 16).ok()?;
-    }
-    Some(out)
 }
 
 #[cfg(test)]
@@ -199,15 +185,13 @@ mod tests {
         ));
         assert!(matches!(parse("hello"), Err(LineError::Unknown(_))));
         let short_hash = format!("announce {ZYGOTE_PROTOCOL} 6 1 2 abcd 10");
-        assert!(matches!(
-            parse(&short_hash),
-            Err(LineError::NotANumber { word: 6, .. })
-        ));
+        assert!(matches!(parse(&short_hash), Err(LineError::Hash(_))));
         let bad_hex = format!("announce {ZYGOTE_PROTOCOL} 6 1 2 {} 10", "zz".repeat(32));
-        assert!(matches!(
-            parse(&bad_hex),
-            Err(LineError::NotANumber { word: 6, .. })
-        ));
+        let e = parse(&bad_hex).unwrap_err();
+        assert!(e.to_string().contains("64 lower-case hex digits"), "{e}");
+        // Version 1's first line, and a later version's of another shape.
+        assert_eq!(parse("scenario 1 1234"), Err(LineError::Version(1)));
+        assert_eq!(parse("announce 3 6 1"), Err(LineError::Version(3)));
         assert!(matches!(
             parse("started 1 99999999999"),
             Err(LineError::NotANumber { word: 3, .. })

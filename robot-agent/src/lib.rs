@@ -207,8 +207,9 @@ pub fn run_with(args: &Args, hook: &mut Hook<'_>) -> Result<Summary, AgentError>
     run_prepared(args, hook, None)
 }
 
-/// [`run_with`], with the scenario `prepared` before the start (see
-/// [`Prepared`]).
+/// [`run_with`], with the announcement `prepared` before the start (see
+/// [`Prepared`]): over iceoryx2 it is trusted as this robot's
+/// announcement, and the announce service is not read.
 pub fn run_prepared(
     args: &Args,
     hook: &mut Hook<'_>,
@@ -244,7 +245,9 @@ fn expected_hash(args: &Args) -> Result<Option<[u8; 32]>, AgentError> {
 /// The handshake over iceoryx2: the node and the id lock, the
 /// announcement and its checks, the ports, and the hello. A robot forked
 /// from the zygote takes the zygote's announcement, which the coordinator
-/// handed it over a pipe, and does not subscribe to the announce service.
+/// handed it over a pipe, and does not subscribe to the announce service;
+/// the coordinator starts the zygote only once its services exist, so
+/// they are opened at once.
 fn join_iceoryx2(
     args: &Args,
     run: &RunId,

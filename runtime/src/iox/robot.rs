@@ -102,9 +102,7 @@ impl RobotNode {
             {
                 Ok(s) => break s,
                 Err(e @ PublishSubscribeOpenError::IncompatibleTypes) => {
-                    return Err(E::Mismatch(format!(
-                        "the coordinator's wire types differ from this robot-agent's ({e:?}): use binaries of the same version (protocol {PROTOCOL_VERSION})"
-                    )));
+                    return Err(open_error("open announce service")(e));
                 }
                 Err(e) if Instant::now() < deadline => {
                     tracing::trace!(error = ?e, "announce service not open yet");
@@ -147,7 +145,7 @@ impl RobotNode {
             .publish_subscribe::<[RobotSlot]>()
             .user_header::<SnapshotHeader>()
             .open()
-            .map_err(E::ipc("open snapshot service"))?
+            .map_err(open_error("open snapshot service"))?
             .subscriber_builder()
             .buffer_size(1)
             .create()
@@ -230,7 +228,7 @@ impl RobotNode {
             .publish_subscribe::<Report>()
             .user_header::<ReportHeader>()
             .open()
-            .map_err(E::ipc("open report service"))?;
+            .map_err(open_error("open report service"))?;
         let mut backoff = Backoff::new();
         let publisher = loop {
             match service.publisher_builder().max_loaned_samples(1).create() {
@@ -322,6 +320,20 @@ impl ReportOut {
 /// report with `--wake events`). Out of line: iceoryx2's notify keeps large
 /// locals, which inlined would grow the frame of the tick loop.
 #[inline(never)]
+/// Opening a service of the coordinator's failed: wire types that differ
+/// from this binary's are a mismatch of versions (exit 3), the rest an
+/// iceoryx2 failure of `what`.
+fn open_error(what: &'static str) -> impl FnOnce(PublishSubscribeOpenError) -> E {
+    move |e| {
+        match e {
+        PublishSubscribeOpenError::IncompatibleTypes => E::Mismatch(format!(
+            "the coordinator's wire types differ from this robot-agent's ({e:?}): use binaries of the same version (protocol {PROTOCOL_VERSION})"
+        )),
+        e => E::ipc(what)(e),
+    }
+    }
+}
+
 fn notify_done(done: &Notifier<ipc::Service>, id: u32) -> Result<(), E> {
     done.notify_with_custom_event_id(done_event_id(id))
         .map_err(E::ipc("notify done"))?;

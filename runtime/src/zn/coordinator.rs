@@ -4,7 +4,7 @@ use super::{config, key, net};
 use crate::codec::SnapshotOut;
 use crate::transport::{Announcement, CoordinatorLink, TransportError};
 use ipc_types::bytes::{decode_report, encode_announce, encode_snapshot, AnnounceMessage};
-use ipc_types::{AnnounceHeader, Report, RunId, PROTOCOL_VERSION};
+use ipc_types::{Report, RunId};
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::Path;
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender};
@@ -192,14 +192,7 @@ fn declare_announce(
     a: &Announcement,
 ) -> Result<Queryable<()>, TransportError> {
     let message = encode_announce(&AnnounceMessage {
-        header: AnnounceHeader {
-            protocol_version: PROTOCOL_VERSION,
-            coordinator_pid: a.coordinator_pid,
-            wake: a.wake,
-            _reserved: 0,
-            scenario_hash: a.scenario_hash,
-            len: a.scenario.len() as u64,
-        },
+        header: a.header(),
         run: run.to_string(),
         scenario: a.scenario.clone(),
     });

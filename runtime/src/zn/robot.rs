@@ -126,24 +126,14 @@ impl ZenohRobotNode {
                 "the coordinator's announcement does not decode ({e}): use binaries of the same version (protocol {PROTOCOL_VERSION})"
             ))
         })?;
-        if m.header.protocol_version != PROTOCOL_VERSION {
-            return Err(E::Mismatch(format!(
-                "the coordinator speaks protocol {}, this robot-agent speaks {PROTOCOL_VERSION}: use binaries of the same version",
-                m.header.protocol_version
-            )));
-        }
+        let announced = Announcement::from_header(&m.header, m.scenario)?;
         if m.run != self.run.as_str() {
             return Err(E::Mismatch(format!(
                 "the coordinator announced run {}, not {}",
                 m.run, self.run
             )));
         }
-        Ok(Announcement {
-            scenario: m.scenario,
-            scenario_hash: m.header.scenario_hash,
-            coordinator_pid: m.header.coordinator_pid,
-            wake: m.header.wake,
-        })
+        Ok(announced)
     }
 
     /// Declares the snapshot subscriber, the report publisher and this
