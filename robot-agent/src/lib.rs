@@ -257,9 +257,13 @@ fn join_iceoryx2(
     let node = RobotNode::create(run, args.id)?;
     let deadline = Instant::now() + Duration::from_secs_f64(args.join_timeout_s);
     let (announced, scenario, model) = match prepared {
-        Some(p) => (p.announced, p.scenario, p.model),
+        Some(p) => {
+            tracing::info!(robot = args.id, from = "the zygote", "announcement");
+            (p.announced, p.scenario, p.model)
+        }
         None => {
             let announced = node.announcement(deadline, args.join_timeout_s)?;
+            tracing::info!(robot = args.id, from = "fpf/announce", "announcement");
             let (scenario, model) = compiled(&announced, None)?;
             (announced, scenario, model)
         }

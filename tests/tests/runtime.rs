@@ -27,13 +27,30 @@ fn assert_run_ok(out: &std::path::Path, reference: &str, robots: usize) -> serde
     m
 }
 
+/// How many robots logged (at `info`) taking their announcement from the
+/// zygote, and how many from the announce service.
+fn announcements_from(stderr: &str) -> (usize, usize) {
+    let count = |from: &str| {
+        stderr
+            .lines()
+            .filter(|l| l.contains("announcement") && l.contains(from))
+            .count()
+    };
+    (count("from=\"the zygote\""), count("from=\"fpf/announce\""))
+}
+
 #[test]
 fn narrow_passage_spawned_matches_simulate_bit_for_bit() {
     let sc = scenario("narrow_passage.toml");
     let reference = reference_digest(&sc);
     let out = temp_dir("np");
     let rid = run_id("np");
-    let r = run(coordinator_run(&sc, &out, rid.as_str()).arg("--spawn"), T);
+    let r = run(
+        coordinator_run(&sc, &out, rid.as_str())
+            .arg("--spawn")
+            .env("RUST_LOG", "info"),
+        T,
+    );
     r.expect_code(0);
     let m = assert_run_ok(&out, &reference, 5);
     assert_eq!(m["reached_goal"], true);
@@ -45,6 +62,8 @@ fn narrow_passage_spawned_matches_simulate_bit_for_bit() {
     // ends with the run.
     assert_eq!(m["runtime"]["forked"], 5, "{:#}", m["runtime"]);
     assert_eq!(zygote_pids(&rid), Vec::<u32>::new());
+    // Each took the zygote's announcement, none the announce service.
+    assert_eq!(announcements_from(&r.stderr), (5, 0), "{r}");
     assert!(out.join("trace.csv").is_file() && out.join("ticks.csv").is_file());
     assert_clean(&rid);
 }
@@ -56,12 +75,15 @@ fn robots_started_with_an_exec_of_their_own_run_the_same_trajectory() {
     let out = temp_dir("npexec");
     let rid = run_id("npx");
     let r = run(
-        coordinator_run(&sc, &out, rid.as_str()).args(["--spawn", "--spawn-exec"]),
+        coordinator_run(&sc, &out, rid.as_str())
+            .args(["--spawn", "--spawn-exec"])
+            .env("RUST_LOG", "info"),
         T,
     );
     r.expect_code(0);
     let m = assert_run_ok(&out, &reference, 5);
     assert_eq!(m["runtime"]["forked"], 0, "{:#}", m["runtime"]);
+    assert_eq!(announcements_from(&r.stderr), (0, 5), "{r}");
     assert_eq!(m["runtime"]["spawned"], 5);
     assert_clean(&rid);
 }
