@@ -83,6 +83,8 @@ impl Zygote {
             announced.scenario.as_bytes(),
         ]
         .concat();
+        // Non-blocking once, so that every write can keep its deadline.
+        set_nonblocking(z.input.as_raw_fd())?;
         write_within(z.input.as_raw_fd(), &text, READY_WITHIN)?;
         match z.read_line(READY_WITHIN)? {
             Line::Ready(_) => Ok(z),
@@ -149,15 +151,24 @@ fn become_subreaper() -> io::Result<()> {
     Ok(())
 }
 
-/// Writes all of `bytes` to the pipe `fd` within `within` (a zygote that
-/// does not read must not hold the coordinator).
+/// Makes writes to the pipe `fd` non-blocking.
+fn set_nonblocking(fd: libc::c_int) -> io::Result<()> {
+    // SAFETY: fcntl on a descriptor we own.
+    let ok = unsafe {
+        let flags = libc::fcntl(fd, libc::F_GETFL);
+        flags >= 0 && libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) == 0
+    };
+    if ok {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
+    }
+}
+
+/// Writes all of `bytes` to the non-blocking pipe `fd` within `within` (a
+/// zygote that does not read must not hold the coordinator).
 fn write_within(fd: libc::c_int, bytes: &[u8], within: Duration) -> io::Result<()> {
     let end = Instant::now() + within;
-    // SAFETY: fcntl on a descriptor we own.
-    unsafe {
-        let flags = libc::fcntl(fd, libc::F_GETFL);
-        libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK);
-    }
     let mut rest = bytes;
     while !rest.is_empty() {
         wait_for(

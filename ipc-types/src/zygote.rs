@@ -98,14 +98,15 @@ pub enum LineError {
 /// Parses one line (without its newline).
 pub fn parse(line: &str) -> Result<Line, LineError> {
     let words: Vec<&str> = line.split_whitespace().collect();
+    let not_a_number = |i: usize| LineError::NotANumber {
+        line: line.to_owned(),
+        word: i + 1,
+    };
     let num = |i: usize| -> Result<u64, LineError> {
         words
             .get(i)
             .and_then(|w| w.parse().ok())
-            .ok_or_else(|| LineError::NotANumber {
-                line: line.to_owned(),
-                word: i + 1,
-            })
+            .ok_or_else(|| not_a_number(i))
     };
     let version = || -> Result<(), LineError> {
         match num(1)? {
@@ -113,14 +114,7 @@ pub fn parse(line: &str) -> Result<Line, LineError> {
             v => Err(LineError::Version(v)),
         }
     };
-    let u32_at = |i: usize| {
-        num(i).and_then(|v| {
-            u32::try_from(v).map_err(|_| LineError::NotANumber {
-                line: line.to_owned(),
-                word: i + 1,
-            })
-        })
-    };
+    let u32_at = |i: usize| num(i).and_then(|v| u32::try_from(v).map_err(|_| not_a_number(i)));
     // A versioned line of another version is named as such, whatever
     // else it holds.
     if matches!(words.first(), Some(&("announce" | "scenario" | "ready"))) {
