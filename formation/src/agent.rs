@@ -221,7 +221,7 @@ impl AgentPlanner {
             let here = r.waypoints[self.targets[self.aim]];
             let next = r.waypoints[self.targets[self.aim + 1]];
             let reached = (here - pos).norm() <= 0.5 * r.clearance;
-            if !reached && !crate::route::visible(&model.obstacles, pos, next, 0.9 * r.clearance) {
+            if !reached && !model.visible(pos, next, 0.9 * r.clearance) {
                 break;
             }
             self.aim += 1;

@@ -224,6 +224,8 @@ pub struct Model {
     pub(crate) obstacle_grid: ObstacleGrid,
     /// Each obstacle's bounding box `[x0, y0, x1, y1]`.
     pub(crate) obstacle_boxes: Vec<[f64; 4]>,
+    /// The obstacles prepared for [`Model::visible`].
+    pub(crate) scene: crate::route::Scene,
     /// Robot velocity damping `c`.
     pub damping: f64,
     /// What the damping is relative to.
@@ -369,6 +371,12 @@ impl Model {
         Some((forces, target.is_some()))
     }
 
+    /// Whether segment `a`-`b` keeps `clearance` from every obstacle
+    /// ([`crate::route::visible`], over the scene prepared at compile time).
+    pub fn visible(&self, a: Vector2<f64>, b: Vector2<f64>, clearance: f64) -> bool {
+        self.scene.visible(a, b, clearance)
+    }
+
     /// Where robot `i` at `q` heads instead of its ring: `None` while it
     /// sees the virtual agent at `va` (the segment between them touches no
     /// obstacle) and is not told to follow the trail, else the newest trail
@@ -384,14 +392,13 @@ impl Model {
     ) -> Option<Vector2<f64>> {
         self.guide.as_ref()?;
         let n = snap.trail_len();
-        if n == 0 || (!snap.follows_trail(i) && crate::route::visible(&self.obstacles, q, va, 0.0))
-        {
+        if n == 0 || (!snap.follows_trail(i) && self.visible(q, va, 0.0)) {
             return None;
         }
         (0..n)
             .rev()
             .map(|k| snap.trail_point(k))
-            .find(|&t| crate::route::visible(&self.obstacles, q, t, 0.0))
+            .find(|&t| self.visible(q, t, 0.0))
     }
 
     /// The guide's pull from `q` towards `target`: the FPF's strongest

@@ -230,14 +230,19 @@ pub fn side_cv(centre: Vector2<f64>, points: &[Vector2<f64>]) -> f64 {
 
 /// Smallest pairwise distance among `pts` and the pairs closer than
 /// `threshold`, by a sort-and-sweep on x (fast for spread-out robots).
+/// `order` is scratch space, reused across ticks. The sweep finds the same
+/// minimum and pairs whatever the order among equal x, so the sort need not
+/// be stable.
 pub fn close_pairs(
     ids: &[usize],
     pts: &[Vector2<f64>],
     threshold: f64,
     pairs: &mut BTreeSet<[usize; 2]>,
+    order: &mut Vec<usize>,
 ) -> f64 {
-    let mut order: Vec<usize> = (0..pts.len()).collect();
-    order.sort_by(|&a, &b| pts[a].x.total_cmp(&pts[b].x));
+    order.clear();
+    order.extend(0..pts.len());
+    order.sort_unstable_by(|&a, &b| pts[a].x.total_cmp(&pts[b].x));
     let mut best = f64::INFINITY;
     for (oi, &a) in order.iter().enumerate() {
         for &b in &order[oi + 1..] {
@@ -273,6 +278,7 @@ pub struct Recorder {
     awaiting_reformation: bool,
     scratch_ids: Vec<usize>,
     scratch_pts: Vec<Vector2<f64>>,
+    scratch_order: Vec<usize>,
     last_safety_tick: Option<u64>,
     safety_robots: BTreeSet<usize>,
     guided_robots: BTreeSet<usize>,
@@ -316,6 +322,7 @@ impl Recorder {
             awaiting_reformation: false,
             scratch_ids: Vec::new(),
             scratch_pts: Vec::new(),
+            scratch_order: Vec::new(),
             last_safety_tick: None,
             safety_robots: BTreeSet::new(),
             guided_robots: BTreeSet::new(),
@@ -366,6 +373,7 @@ impl Recorder {
             &self.scratch_pts,
             2.0 * self.radius,
             &mut self.rr,
+            &mut self.scratch_order,
         );
         let deviation = model.formation_deviation(snap);
         let summary = TickSummary {
@@ -668,24 +676,32 @@ mod tests {
     #[test]
     fn sweep_finds_the_brute_force_minimum() {
         let mut rng = crate::scenario::SplitMix64::new(3);
-        let pts: Vec<_> = (0..300)
+        let spread: Vec<_> = (0..300)
             .map(|_| Vector2::new(rng.next_f64() * 5.0, rng.next_f64() * 5.0))
             .collect();
-        let ids: Vec<usize> = (0..300).collect();
-        let mut pairs = BTreeSet::new();
-        let best = close_pairs(&ids, &pts, 0.05, &mut pairs);
-        let mut brute = f64::INFINITY;
-        let mut bp = BTreeSet::new();
-        for i in 0..300 {
-            for j in i + 1..300 {
-                let d = (pts[i] - pts[j]).norm();
-                brute = brute.min(d);
-                if d < 0.05 {
-                    bp.insert([i, j]);
+        // Columns of points on the same x: the unstable sort orders ties
+        // arbitrarily, and the sweep must not depend on it.
+        let columns: Vec<_> = (0..300)
+            .map(|k| Vector2::new(f64::from(k % 7) * 0.03, rng.next_f64() * 2.0))
+            .collect();
+        let mut order = Vec::new();
+        for pts in [&spread, &columns, &spread] {
+            let ids: Vec<usize> = (0..300).collect();
+            let mut pairs = BTreeSet::new();
+            let best = close_pairs(&ids, pts, 0.05, &mut pairs, &mut order);
+            let mut brute = f64::INFINITY;
+            let mut bp = BTreeSet::new();
+            for i in 0..300 {
+                for j in i + 1..300 {
+                    let d = (pts[i] - pts[j]).norm();
+                    brute = brute.min(d);
+                    if d < 0.05 {
+                        bp.insert([i, j]);
+                    }
                 }
             }
+            assert_eq!(best, brute);
+            assert_eq!(pairs, bp);
         }
-        assert_eq!(best, brute);
-        assert_eq!(pairs, bp);
     }
 }

@@ -576,9 +576,11 @@ impl Shape {
     }
 }
 
-/// The obstacles, prepared.
+/// The obstacles, prepared for visibility and distance queries. A
+/// [`crate::Model`] keeps one, built when it is compiled, so a query in the
+/// tick loop neither allocates nor prepares every obstacle again.
 #[derive(Debug, Clone)]
-struct Scene {
+pub(crate) struct Scene {
     shapes: Vec<Shape>,
 }
 
@@ -587,13 +589,14 @@ fn clears(dist: f64, clearance: f64) -> bool {
 }
 
 impl Scene {
-    fn new(obstacles: &[Obstacle]) -> Scene {
+    pub(crate) fn new(obstacles: &[Obstacle]) -> Scene {
         Scene {
             shapes: obstacles.iter().map(Shape::new).collect(),
         }
     }
 
-    fn visible(&self, a: V, b: V, clearance: f64) -> bool {
+    /// [`visible`] over these obstacles.
+    pub(crate) fn visible(&self, a: V, b: V, clearance: f64) -> bool {
         let need = clearance * (1.0 + VIS_MARGIN);
         let q = Aabb::of(a, b);
         let line = Line::new(a, b);

@@ -99,6 +99,7 @@ impl Scenario {
             obstacle_reach,
             obstacle_grid,
             obstacle_boxes,
+            scene: crate::route::Scene::new(&self.obstacles),
             damping: self.dynamics.damping,
             damping_mode: self.dynamics.damping_mode,
             robot_max_speed: self.dynamics.max_speed,
