@@ -75,16 +75,16 @@ def background(args, run_id, **kw):
 
 
 def remove_leftovers(rid):
-    """What a killed run of ours left in shared memory and its root path
-    (this user's files only, as ipc-types/src/run.rs names them)."""
-    import glob
-    for f in glob.glob(f"/dev/shm/fpf{os.geteuid()}_{rid}.*"):
-        try:
-            if os.lstat(f).st_uid == os.geteuid():
-                os.unlink(f)
-        except OSError:
-            pass
-    shutil.rmtree(f"/dev/shm/fpf-{os.geteuid()}/{rid}", ignore_errors=True)
+    """What a killed run of ours left in shared memory, removed by
+    `coordinator clean` (which knows the run's file names). Plain os calls,
+    as `terminated` needs; its report goes to /dev/null."""
+    coord = os.path.join(B, "coordinator")
+    try:
+        pid = os.posix_spawn(coord, [coord, "clean", "--run-id", rid], os.environ,
+                             file_actions=[(os.POSIX_SPAWN_OPEN, 1, os.devnull, os.O_WRONLY, 0)])
+        os.waitpid(pid, 0)
+    except OSError:
+        pass
 
 
 def end_started():

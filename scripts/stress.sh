@@ -230,21 +230,14 @@ def kill_group(p, grace=5):
 
 
 def remove_leftovers(rid):
-    """What a killed run of ours left in shared memory and its root path."""
-    import glob
-    import shutil
-    n = 0
-    # Per user, as ipc-types/src/run.rs names them: fpf<uid>_<run>. and /dev/shm/fpf-<uid>/<run>/.
-    for f in glob.glob(f"/dev/shm/fpf{os.geteuid()}_{rid}.*"):
-        try:
-            if os.lstat(f).st_uid != os.geteuid():
-                continue  # another user's file is never ours to remove
-            os.unlink(f)
-            n += 1
-        except OSError:
-            pass
-    shutil.rmtree(f"/dev/shm/fpf-{os.geteuid()}/{rid}", ignore_errors=True)
-    return n
+    """What a killed run of ours left in shared memory: removed by
+    `coordinator clean`, which knows the run's file names; how many files."""
+    r = subprocess.run([coord, "clean", "--run-id", rid], capture_output=True, text=True)
+    m = re.search(r"removed (\d+) files", r.stdout)
+    if r.returncode != 0 or not m:
+        log(f"coordinator clean --run-id {rid} failed (exit {r.returncode}): {tail(r.stderr)}")
+        return 0
+    return int(m.group(1))
 
 
 def tail(text, n=5):

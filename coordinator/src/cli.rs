@@ -44,6 +44,20 @@ pub enum Command {
     /// Run every combination of varied scenario values in this process, on
     /// every core, into OUT/sweep.csv, sweep.json and summary.csv.
     Sweep(crate::sweep::SweepArgs),
+    /// Remove what a killed run left in shared memory (its files under
+    /// /dev/shm), as the next run of the same id would.
+    Clean(CleanArgs),
+}
+
+/// Arguments of `clean`.
+#[derive(Debug, clap::Args)]
+pub struct CleanArgs {
+    /// The run whose files to remove (`coordinator run` prints it; its files
+    /// are `/dev/shm/fpf<uid>_<RUN_ID>.*` and `/dev/shm/fpf-<uid>/<RUN_ID>/`).
+    /// Refused while the run's coordinator lives; kept while a robot of it
+    /// lives.
+    #[arg(long)]
+    pub run_id: String,
 }
 
 /// Arguments of `plot`.
@@ -258,6 +272,7 @@ pub fn run(cli: Cli) -> Result<i32, Failure> {
         Command::DesignMap(a) => design_map_cmd(a),
         Command::Run(a) => run_multi_process(a),
         Command::Sweep(a) => crate::sweep::sweep(a),
+        Command::Clean(a) => clean(&a),
         Command::Plot(a) => {
             let files = plots::render_run(&a.out, &plots::PlotOptions { png: a.png })
                 .map_err(plot_failure)?;
@@ -273,6 +288,35 @@ pub fn run(cli: Cli) -> Result<i32, Failure> {
             Ok(exit::OK)
         }
     }
+}
+
+/// `coordinator clean`: the leftovers of one run removed, by the rule a
+/// new run of the id follows ([`runtime::iox::Iceoryx2Coordinator::prepare`]).
+fn clean(a: &CleanArgs) -> Result<i32, Failure> {
+    let run = crate::runtime::parse_run_id(&a.run_id)?;
+    let count = || ipc_types::list_run_leftovers(&run).map_or(0, |v| v.len());
+    let before = count();
+    let left = runtime::iox::Iceoryx2Coordinator::prepare(&run).map_err(|e| match e {
+        runtime::TransportError::InUse(_) => Failure::new(
+            exit::IPC,
+            anyhow::anyhow!("run {run} is in use by a live coordinator: end it (it removes its files as it ends), then clean"),
+        ),
+        e => Failure::new(exit::IPC, e),
+    })?;
+    let after = count();
+    let removed = before.saturating_sub(after);
+    if left.alive > 0 {
+        println!(
+            "run {run}: {} processes of the run are alive, so {after} files stay; removed {removed} files of {} dead nodes (clean again once the rest have ended)",
+            left.alive, left.dead_nodes
+        );
+    } else {
+        println!(
+            "run {run}: removed {removed} files ({} dead nodes)",
+            left.dead_nodes
+        );
+    }
+    Ok(exit::OK)
 }
 
 /// `coordinator run`: the multi-process run, then its summary and figures.

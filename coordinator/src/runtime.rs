@@ -208,11 +208,16 @@ fn invalid(e: impl std::fmt::Display) -> Failure {
     Failure::new(exit::INVALID_INPUT, anyhow::anyhow!("{e}"))
 }
 
+/// A `--run-id` value, or the error that names the flag and the rule.
+pub(crate) fn parse_run_id(s: &str) -> Result<RunId, Failure> {
+    RunId::parse(s).map_err(|e| invalid(format!("--run-id {s}: {e}")))
+}
+
 impl RunArgs {
     /// The checked configuration of these arguments, with `scenario` loaded.
     pub fn config(&self, scenario: Scenario) -> Result<RunConfig, Failure> {
         let run = match &self.run_id {
-            Some(s) => RunId::parse(s).map_err(|e| invalid(format!("--run-id {s}: {e}")))?,
+            Some(s) => parse_run_id(s)?,
             None => RunId::generate(),
         };
         let robot_bin = self.spawn.then(|| self.robot_bin()).transpose()?;

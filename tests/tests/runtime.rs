@@ -319,6 +319,61 @@ fn leftovers_of_a_killed_run_do_not_break_the_next_run_with_the_same_id() {
     assert_clean(&rid);
 }
 
+fn coordinator_clean(rid: &str) -> Command {
+    let mut c = Command::new(bin("coordinator"));
+    c.args(["clean", "--run-id", rid]);
+    c
+}
+
+#[test]
+fn coordinator_clean_removes_what_a_killed_run_left_and_refuses_a_live_one() {
+    let sc = scenario("self_organize_5.toml");
+    let rid = run_id("cl");
+    // A live coordinator's files are refused, with the way out.
+    let out = temp_dir("clean_live");
+    let ready = out.join("ready");
+    let coord = start(
+        coordinator_run(&sc, &out, rid.as_str())
+            .arg("--ready-file")
+            .arg(&ready),
+    );
+    let end = std::time::Instant::now() + Duration::from_secs(60);
+    while !ready.exists() && std::time::Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(ready.exists(), "coordinator never came up");
+    let live = run(&mut coordinator_clean(rid.as_str()), T);
+    live.expect_code(ipc_types::exit::coordinator::IPC);
+    assert!(
+        live.stderr.contains("in use by a live coordinator") && live.stderr.contains("end it"),
+        "{live}"
+    );
+    assert!(!ipc_types::list_run_leftovers(&rid).unwrap().is_empty());
+    // Killed, it leaves its files; clean removes every one, and says how many.
+    signal(coord.id(), libc::SIGKILL);
+    let _ = finish(coord, "killed coordinator".into(), Duration::from_secs(30));
+    let left = ipc_types::list_run_leftovers(&rid).unwrap().len();
+    assert!(left > 0, "a SIGKILLed coordinator leaves files");
+    let cleaned = run(&mut coordinator_clean(rid.as_str()), T);
+    cleaned.expect_code(0);
+    assert!(
+        cleaned.stdout.contains(&format!("removed {left} files")),
+        "{left} files were left: {cleaned}"
+    );
+    assert_clean(&rid);
+    // Again: nothing is left to remove, and that is no error.
+    let again = run(&mut coordinator_clean(rid.as_str()), T);
+    again.expect_code(0);
+    assert!(again.stdout.contains("removed 0 files"), "{again}");
+    // A bad id is named with its rule.
+    let bad = run(&mut coordinator_clean("a.b"), T);
+    bad.expect_code(ipc_types::exit::coordinator::INVALID_INPUT);
+    assert!(
+        bad.stderr.contains("--run-id a.b") && bad.stderr.contains("invalid character"),
+        "{bad}"
+    );
+}
+
 #[test]
 fn robots_started_before_the_coordinator_after_a_sigkilled_one_still_run() {
     let sc = scenario("self_organize_5.toml");

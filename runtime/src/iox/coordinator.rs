@@ -261,6 +261,9 @@ pub struct Leftovers {
     pub dead_nodes: usize,
     /// Files removed (only when nothing of the run was alive).
     pub files: usize,
+    /// Processes of the run still alive (robots waiting for a coordinator):
+    /// while there are any, the run's files stay.
+    pub alive: usize,
 }
 
 impl Iceoryx2Coordinator {
@@ -279,7 +282,11 @@ impl Iceoryx2Coordinator {
         } else {
             0
         };
-        Ok(Leftovers { dead_nodes, files })
+        Ok(Leftovers {
+            dead_nodes,
+            files,
+            alive: alive.len(),
+        })
     }
 
     /// Creates the run's services for `capacity` robots and announces
