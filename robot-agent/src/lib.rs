@@ -65,6 +65,7 @@ pub struct Args {
 
 use ipc_types::common::{hex, positive_seconds};
 
+mod huge_text;
 mod zygote;
 
 /// Parses `--id`: a robot id is 0, 1, 2, ... (a negative one is named as

@@ -34,6 +34,16 @@ pub(crate) fn serve(args: &Args, hook: &mut Hook<'_>) -> i32 {
             return exit::INVALID_INPUT;
         }
     };
+    // The robots it forks share its text; on huge pages, a robot's code
+    // costs a few page walks per tick instead of one per page
+    // (`FPF_HUGE_TEXT=0` keeps the file's pages, e.g. for `perf` to name
+    // the robots' functions).
+    if std::env::var_os("FPF_HUGE_TEXT").is_none_or(|v| v != "0") {
+        match crate::huge_text::remap() {
+            Ok(r) => tracing::info!(bytes = r.bytes, huge = r.huge, "zygote text remapped"),
+            Err(e) => tracing::info!("zygote text stays on the file's pages: {e}"),
+        }
+    }
     if reply(&wire::ready_line(std::process::id())).is_err() {
         return exit::OK;
     }

@@ -39,6 +39,30 @@ fn announcements_from(stderr: &str) -> (usize, usize) {
     (count("from=\"the zygote\""), count("from=\"fpf/announce\""))
 }
 
+/// The zygote moved its text onto huge pages, where the kernel has them
+/// (transparent huge pages not `never`), and logged it (at `info`).
+fn assert_text_on_huge_pages(stderr: &str) {
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("zygote text remapped"))
+        .unwrap_or_else(|| panic!("no remap logged: {stderr}"));
+    let field = |k: &str| -> usize {
+        let at = line.find(&format!("{k}=")).expect(k) + k.len() + 1;
+        line[at..]
+            .split_whitespace()
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    assert!(field("bytes") >= 2 << 20, "{line}");
+    let thp =
+        std::fs::read_to_string("/sys/kernel/mm/transparent_hugepage/enabled").unwrap_or_default();
+    if !thp.is_empty() && !thp.contains("[never]") {
+        assert_eq!(field("huge"), field("bytes"), "{line}");
+    }
+}
+
 #[test]
 fn narrow_passage_spawned_matches_simulate_bit_for_bit() {
     let sc = scenario("narrow_passage.toml");
@@ -64,6 +88,7 @@ fn narrow_passage_spawned_matches_simulate_bit_for_bit() {
     assert_eq!(zygote_pids(&rid), Vec::<u32>::new());
     // Each took the zygote's announcement, none the announce service.
     assert_eq!(announcements_from(&r.stderr), (5, 0), "{r}");
+    assert_text_on_huge_pages(&r.stderr);
     assert!(out.join("trace.csv").is_file() && out.join("ticks.csv").is_file());
     assert_clean(&rid);
 }
