@@ -302,9 +302,13 @@ fn sigint_ends_a_run_cleanly_and_keeps_its_outputs() {
     assert_clean(&rid);
 }
 
-/// Starts a coordinator for `rid` (no robots), waits until its services
-/// are up, and SIGKILLs it.
-fn sigkill_a_waiting_coordinator(sc: &std::path::Path, rid: &ipc_types::RunId, tag: &str) {
+/// Starts a coordinator for `rid` (no robots) and waits until its
+/// services are up; it and its output directory.
+fn start_a_waiting_coordinator(
+    sc: &std::path::Path,
+    rid: &ipc_types::RunId,
+    tag: &str,
+) -> (std::process::Child, TempDir) {
     let out = temp_dir(tag);
     let ready = out.join("ready");
     let coord = start(
@@ -317,6 +321,13 @@ fn sigkill_a_waiting_coordinator(sc: &std::path::Path, rid: &ipc_types::RunId, t
         std::thread::sleep(Duration::from_millis(10));
     }
     assert!(ready.exists(), "coordinator never came up");
+    (coord, out)
+}
+
+/// Starts a coordinator for `rid` (no robots), waits until its services
+/// are up, and SIGKILLs it.
+fn sigkill_a_waiting_coordinator(sc: &std::path::Path, rid: &ipc_types::RunId, tag: &str) {
+    let (coord, _out) = start_a_waiting_coordinator(sc, rid, tag);
     signal(coord.id(), libc::SIGKILL);
     let _ = finish(coord, "killed coordinator".into(), Duration::from_secs(30));
 }
@@ -355,18 +366,7 @@ fn coordinator_clean_removes_what_a_killed_run_left_and_refuses_a_live_one() {
     let sc = scenario("self_organize_5.toml");
     let rid = run_id("cl");
     // A live coordinator's files are refused, with the way out.
-    let out = temp_dir("clean_live");
-    let ready = out.join("ready");
-    let coord = start(
-        coordinator_run(&sc, &out, rid.as_str())
-            .arg("--ready-file")
-            .arg(&ready),
-    );
-    let end = std::time::Instant::now() + Duration::from_secs(60);
-    while !ready.exists() && std::time::Instant::now() < end {
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    assert!(ready.exists(), "coordinator never came up");
+    let (coord, _out) = start_a_waiting_coordinator(&sc, &rid, "clean_live");
     let live = run(&mut coordinator_clean(rid.as_str()), T);
     live.expect_code(ipc_types::exit::coordinator::IPC);
     assert!(
