@@ -54,8 +54,8 @@ pub enum Command {
 pub struct CleanArgs {
     /// The run whose files to remove (`coordinator run` prints it; its files
     /// are `/dev/shm/fpf<uid>_<RUN_ID>.*` and `/dev/shm/fpf-<uid>/<RUN_ID>/`).
-    /// Refused while the run's coordinator lives; kept while a robot of it
-    /// lives.
+    /// Exit 5, and nothing removed but dead nodes, while a process of the
+    /// run lives.
     #[arg(long)]
     pub run_id: String,
 }
@@ -292,30 +292,41 @@ pub fn run(cli: Cli) -> Result<i32, Failure> {
 
 /// `coordinator clean`: the leftovers of one run removed, by the rule a
 /// new run of the id follows ([`runtime::iox::Iceoryx2Coordinator::prepare`]).
+/// Exit 0 only once none of the run's files is left.
 fn clean(a: &CleanArgs) -> Result<i32, Failure> {
     let run = crate::runtime::parse_run_id(&a.run_id)?;
-    let count = || ipc_types::list_run_leftovers(&run).map_or(0, |v| v.len());
-    let before = count();
+    let ipc = |m: String| Failure::new(exit::IPC, anyhow::anyhow!(m));
+    let list = || {
+        ipc_types::list_run_leftovers(&run)
+            .map_err(|e| ipc(format!("run {run}: list its files: {e}")))
+    };
+    let before = list()?.len();
     let left = runtime::iox::Iceoryx2Coordinator::prepare(&run).map_err(|e| match e {
-        runtime::TransportError::InUse(_) => Failure::new(
-            exit::IPC,
-            anyhow::anyhow!("run {run} is in use by a live coordinator: end it (it removes its files as it ends), then clean"),
-        ),
+        runtime::TransportError::InUse(_) => ipc(format!(
+            "run {run} is in use by a live coordinator: end it (it removes its files as it ends), then clean"
+        )),
         e => Failure::new(exit::IPC, e),
     })?;
-    let after = count();
-    let removed = before.saturating_sub(after);
+    let after = list()?;
     if left.alive > 0 {
-        println!(
-            "run {run}: {} processes of the run are alive, so {after} files stay; removed {removed} files of {} dead nodes (clean again once the rest have ended)",
-            left.alive, left.dead_nodes
-        );
-    } else {
-        println!(
-            "run {run}: removed {removed} files ({} dead nodes)",
+        return Err(ipc(format!(
+            "run {run}: {} of its processes are alive, so its {} files stay ({} dead nodes removed): clean again once they have ended (robots end --coordinator-timeout-ms after their coordinator)",
+            left.alive,
+            after.len(),
             left.dead_nodes
-        );
+        )));
     }
+    if let Some(f) = after.first() {
+        return Err(ipc(format!(
+            "run {run}: {} of its files could not be removed, e.g. {}",
+            after.len(),
+            f.display()
+        )));
+    }
+    println!(
+        "run {run}: removed {} files ({} dead nodes)",
+        before, left.dead_nodes
+    );
     Ok(exit::OK)
 }
 

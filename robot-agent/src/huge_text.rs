@@ -15,47 +15,46 @@ use std::io;
 
 const HUGE: usize = 2 << 20;
 
-/// What [`remap`] did: bytes of text copied, and how many of them the
-/// kernel put on huge pages (none where transparent huge pages are off).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) struct Remapped {
-    /// Bytes of text moved into anonymous memory.
-    pub(crate) bytes: usize,
-    /// Of those, the bytes on huge pages (`AnonHugePages` of the range).
-    pub(crate) huge: usize,
+/// Why the text stays on the file's pages.
+#[derive(Debug, thiserror::Error)]
+pub(crate) enum Kept {
+    /// The text holds no 2 MiB-aligned stretch.
+    #[error("the text holds no aligned 2 MiB")]
+    TooSmall,
+    /// Other threads run: the scratch mapping's slack is unmapped after
+    /// the move, which another thread's mapping could have taken.
+    #[error("the zygote is not single-threaded")]
+    Threads,
+    /// The kernel gave the copy fewer huge pages than it spans
+    /// (transparent huge pages off or memory too fragmented): moving it
+    /// would gain nothing and hide the functions' names from `perf`.
+    #[error("the kernel gave {huge} of {bytes} bytes as huge pages")]
+    NotHuge {
+        /// Bytes on huge pages.
+        huge: usize,
+        /// Bytes copied.
+        bytes: usize,
+    },
+    /// A system call failed.
+    #[error("{0}")]
+    Io(#[from] io::Error),
 }
 
-/// [`remap_interior`], and how much of it is on huge pages.
-pub(crate) fn remap() -> io::Result<Remapped> {
-    let (lo, bytes) = remap_interior()?;
-    let huge = if bytes == 0 { 0 } else { anon_huge_at(lo)? };
-    Ok(Remapped { bytes, huge })
-}
-
-/// `AnonHugePages` of the mapping that starts at `at`, in bytes.
-fn anon_huge_at(at: usize) -> io::Result<usize> {
-    let smaps = std::fs::read_to_string("/proc/self/smaps")?;
-    let head = format!("{at:08x}-");
-    let Some(i) = smaps.find(&head) else {
-        return Ok(0);
-    };
-    // Every entry has this line: the first one after the head is its own.
-    let kib = smaps[i..]
-        .lines()
-        .find_map(|l| l.strip_prefix("AnonHugePages:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<usize>().ok())
-        .unwrap_or(0);
-    Ok(kib * 1024)
-}
-
-/// Remaps the 2 MiB-aligned interior of this process's text onto huge
-/// pages: where it starts and the bytes remapped (0 if the text holds no
-/// aligned 2 MiB).
-fn remap_interior() -> io::Result<(usize, usize)> {
+/// Moves the 2 MiB-aligned interior of this process's text onto huge
+/// pages; the bytes moved, all of them on huge pages.
+///
+/// Only the final `mremap` touches the text. It unmaps the old text before
+/// it moves the copy in; should it fail after that (out of memory), the
+/// process dies at its return, and the coordinator starts robots with an
+/// exec, as for any zygote that dies.
+pub(crate) fn remap() -> Result<usize, Kept> {
     let (start, end) = text_range()?;
     let (lo, hi) = (start.next_multiple_of(HUGE), end / HUGE * HUGE);
     if hi <= lo {
-        return Ok((lo, 0));
+        return Err(Kept::TooSmall);
+    }
+    if crate::zygote::threads() != Some(1) {
+        return Err(Kept::Threads);
     }
     let len = hi - lo;
     // One huge page more than needed, to align the copy's start.
@@ -63,19 +62,51 @@ fn remap_interior() -> io::Result<(usize, usize)> {
     let at = scratch.start.next_multiple_of(HUGE);
     // SAFETY: [at, at + len) lies inside the scratch mapping; [lo, hi) is
     // this process's text, mapped readable, of the same length and apart
-    // from it. mremap replaces [lo, hi) as a whole with identical bytes.
+    // from it.
     unsafe {
         check(libc::madvise(at as *mut _, len, libc::MADV_HUGEPAGE))?;
         std::ptr::copy_nonoverlapping(lo as *const u8, at as *mut u8, len);
-        let rx = libc::PROT_READ | libc::PROT_EXEC;
-        check(libc::mprotect(at as *mut _, len, rx))?;
+    }
+    let huge = anon_huge_in(at)?;
+    if huge < len {
+        return Err(Kept::NotHuge { huge, bytes: len });
+    }
+    // SAFETY: as above; mremap replaces [lo, hi) as a whole with identical
+    // bytes, so the code that makes the call runs on after it.
+    unsafe {
+        check(libc::mprotect(
+            at as *mut _,
+            len,
+            libc::PROT_READ | libc::PROT_EXEC,
+        ))?;
         let flags = libc::MREMAP_MAYMOVE | libc::MREMAP_FIXED;
         if libc::mremap(at as *mut _, len, len, flags, lo as *mut libc::c_void) == libc::MAP_FAILED
         {
-            return Err(io::Error::last_os_error());
+            return Err(io::Error::last_os_error().into());
         }
     }
-    Ok((lo, len))
+    Ok(len)
+}
+
+/// `AnonHugePages` of the mapping that holds address `at`, in bytes.
+fn anon_huge_in(at: usize) -> io::Result<usize> {
+    let smaps = std::fs::read_to_string("/proc/self/smaps")?;
+    let mut inside = false;
+    for line in smaps.lines() {
+        // A mapping's head is `start-end perms ...`; its fields follow.
+        let range = line
+            .split_whitespace()
+            .next()
+            .and_then(|r| r.split_once('-'));
+        if let Some((a, b)) = range.filter(|_| !line.ends_with("kB")) {
+            let (a, b) = (usize::from_str_radix(a, 16), usize::from_str_radix(b, 16));
+            inside = matches!((a, b), (Ok(a), Ok(b)) if a <= at && at < b);
+        } else if let Some(v) = line.strip_prefix("AnonHugePages:").filter(|_| inside) {
+            let kib = v.trim().trim_end_matches("kB").trim().parse::<usize>();
+            return kib.map(|k| k * 1024).map_err(io::Error::other);
+        }
+    }
+    Ok(0)
 }
 
 fn check(r: libc::c_int) -> io::Result<()> {
@@ -145,4 +176,36 @@ fn text_range() -> io::Result<(usize, usize)> {
         }
     }
     Err(io::Error::other("no executable mapping of this binary"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `anon_huge_in` reads the mapping that holds the address: a fresh
+    /// mapping advised `MADV_HUGEPAGE` and written is huge where THP is
+    /// on, one never advised holds none.
+    #[test]
+    fn anon_huge_in_reads_the_mapping_that_holds_the_address() {
+        let len = 2 * HUGE;
+        let advised = Scratch::map(len + HUGE).unwrap();
+        let plain = Scratch::map(len).unwrap();
+        let at = advised.start.next_multiple_of(HUGE);
+        // SAFETY: both ranges lie inside their own fresh mappings.
+        unsafe {
+            check(libc::madvise(at as *mut _, len, libc::MADV_HUGEPAGE)).unwrap();
+            std::ptr::write_bytes(at as *mut u8, 1, len);
+            std::ptr::write_bytes(plain.start as *mut u8, 1, len);
+        }
+        let thp = std::fs::read_to_string("/sys/kernel/mm/transparent_hugepage/enabled")
+            .unwrap_or_default();
+        let huge = anon_huge_in(at + 4096).unwrap();
+        if thp.contains("[madvise]") || thp.contains("[always]") {
+            assert!(huge >= HUGE, "{huge} bytes huge");
+        }
+        if !thp.contains("[always]") {
+            assert_eq!(anon_huge_in(plain.start).unwrap(), 0);
+        }
+        assert_eq!(anon_huge_in(0).unwrap(), 0);
+    }
 }

@@ -40,7 +40,7 @@ pub(crate) fn serve(args: &Args, hook: &mut Hook<'_>) -> i32 {
     // the robots' functions).
     if std::env::var_os("FPF_HUGE_TEXT").is_none_or(|v| v != "0") {
         match crate::huge_text::remap() {
-            Ok(r) => tracing::info!(bytes = r.bytes, huge = r.huge, "zygote text remapped"),
+            Ok(bytes) => tracing::info!(bytes, "zygote text on huge pages"),
             Err(e) => tracing::info!("zygote text stays on the file's pages: {e}"),
         }
     }
@@ -209,7 +209,7 @@ fn become_robot(
 }
 
 /// The number of this process's threads (`/proc/self/status`).
-fn threads() -> Option<usize> {
+pub(crate) fn threads() -> Option<usize> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("Threads:"))?;
     line["Threads:".len()..].trim().parse().ok()

@@ -39,28 +39,32 @@ fn announcements_from(stderr: &str) -> (usize, usize) {
     (count("from=\"the zygote\""), count("from=\"fpf/announce\""))
 }
 
-/// The zygote moved its text onto huge pages, where the kernel has them
-/// (transparent huge pages not `never`), and logged it (at `info`).
+/// The zygote moved its text onto huge pages where the kernel has them
+/// (transparent huge pages neither missing nor `never`), and logged what
+/// it did (at `info`).
 fn assert_text_on_huge_pages(stderr: &str) {
-    let line = stderr
-        .lines()
-        .find(|l| l.contains("zygote text remapped"))
-        .unwrap_or_else(|| panic!("no remap logged: {stderr}"));
-    let field = |k: &str| -> usize {
-        let at = line.find(&format!("{k}=")).expect(k) + k.len() + 1;
-        line[at..]
-            .split_whitespace()
-            .next()
-            .unwrap()
-            .parse()
-            .unwrap()
-    };
-    assert!(field("bytes") >= 2 << 20, "{line}");
     let thp =
         std::fs::read_to_string("/sys/kernel/mm/transparent_hugepage/enabled").unwrap_or_default();
-    if !thp.is_empty() && !thp.contains("[never]") {
-        assert_eq!(field("huge"), field("bytes"), "{line}");
+    let moved = stderr
+        .lines()
+        .find(|l| l.contains("zygote text on huge pages"));
+    if thp.is_empty() || thp.contains("[never]") {
+        let kept = stderr.lines().any(|l| l.contains("zygote text stays"));
+        assert!(
+            moved.is_some() || kept,
+            "no word on the zygote's text: {stderr}"
+        );
+        return;
     }
+    let line = moved.unwrap_or_else(|| panic!("THP is {thp:?}, text not moved: {stderr}"));
+    let at = line.find("bytes=").expect("bytes") + "bytes=".len();
+    let bytes: usize = line[at..]
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(bytes >= 2 << 20, "{line}");
 }
 
 #[test]
