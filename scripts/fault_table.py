@@ -262,7 +262,8 @@ while any(os.path.exists(f"/proc/{p}") and open(f"/proc/{p}/stat").read().split(
     time.sleep(0.01)
 stopped = time.time() - t0
 L.wait(timeout=60)
-left = [f for f in os.listdir("/dev/shm") if f.startswith(f"fpf{os.geteuid()}_{env['RUN_ID']}.")]
+left = run([os.path.join(B, "coordinator"), "clean", "--run-id", env["RUN_ID"], "--list"],
+           capture_output=True, text=True).stdout.split()
 row("coordinator killed (SIGKILL)", "`kill -9` of a `launch.sh` coordinator", f"all 5 robots stopped after {stopped * 1e3:.0f} ms",
     "-", f"robots exit 6; {len(left)} files left in /dev/shm")
 

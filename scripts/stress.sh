@@ -281,8 +281,10 @@ def robot_fds(pids):
 
 
 def shm_files(rid):
-    import glob
-    return glob.glob(f"/dev/shm/fpf{os.geteuid()}_{rid}.*")
+    """The files run `rid` has on the host, as `coordinator clean --list`
+    names them."""
+    r = subprocess.run([coord, "clean", "--run-id", rid, "--list"], capture_output=True, text=True)
+    return r.stdout.split()
 
 
 def cache_sizes():

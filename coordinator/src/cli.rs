@@ -58,6 +58,9 @@ pub struct CleanArgs {
     /// run lives.
     #[arg(long)]
     pub run_id: String,
+    /// Print the run's files, one per line, and remove nothing.
+    #[arg(long)]
+    pub list: bool,
 }
 
 /// Arguments of `plot`.
@@ -300,7 +303,14 @@ fn clean(a: &CleanArgs) -> Result<i32, Failure> {
         ipc_types::list_run_leftovers(&run)
             .map_err(|e| ipc(format!("run {run}: list its files: {e}")))
     };
-    let before = list()?.len();
+    let files = list()?;
+    if a.list {
+        for f in &files {
+            println!("{}", f.display());
+        }
+        return Ok(exit::OK);
+    }
+    let before = files.len();
     let left = runtime::iox::Iceoryx2Coordinator::prepare(&run).map_err(|e| match e {
         runtime::TransportError::InUse(_) => ipc(format!(
             "run {run} is in use by a live coordinator: end it (it removes its files as it ends), then clean"

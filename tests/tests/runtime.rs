@@ -383,6 +383,11 @@ fn coordinator_clean_removes_what_a_killed_run_left_and_refuses_a_live_one() {
     let _ = finish(coord, "killed coordinator".into(), Duration::from_secs(30));
     let left = ipc_types::list_run_leftovers(&rid).unwrap().len();
     assert!(left > 0, "a SIGKILLed coordinator leaves files");
+    // --list names them all and removes none.
+    let listed = run(coordinator_clean(rid.as_str()).arg("--list"), T);
+    listed.expect_code(0);
+    assert_eq!(listed.stdout.lines().count(), left, "{listed}");
+    assert_eq!(ipc_types::list_run_leftovers(&rid).unwrap().len(), left);
     let cleaned = run(&mut coordinator_clean(rid.as_str()), T);
     cleaned.expect_code(0);
     assert!(
