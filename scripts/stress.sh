@@ -2,7 +2,7 @@
 # The many-robots stress benchmark, side by side with the machine's wake-up
 # floor, all measured in the same run.
 #
-#   scripts/stress.sh [--robots 8,64,256,1024,2048,4096] [--ticks 300] [--repeats 3] [--out FILE]
+#   scripts/stress.sh [--robots 8,64,256,1024,2048,4096] [--ticks 300] [--repeats 5] [--out FILE]
 #                     [--timeout-s S] [--deadline-ms MS] [--work DIR] [--no-build]
 #                     [--profile robot|release]
 #                     [--no-fault] [--no-events] [--no-plot]
@@ -41,12 +41,15 @@
 #      bytes on the wire per tick (IP packets: Zenoh framing, TCP/IP headers,
 #      the joins and keep-alives included, divided by the ticks run). Without
 #      namespaces the bytes are not measured (null, with a note).
-# With --repeats K (default 3) the step floor and the runtime run K times
-# each, alternating (the first pair is steps 1 and 3 above): the row's
-# ticks/s, step floor and /step ratio are the medians, each repeat's ratio
-# pairs it with the step floor run just before it, and the range of those
-# ratios is printed and kept (ratio_to_step_floor_range, `repeats`). Every
-# repeat's digest must match.
+# Then, with --repeats K (default 5), K pairs: the step floor, then the
+# runtime, unsampled: the row's ticks/s, step floor and /step ratio are the
+# medians over these pairs, each pair's ratio is its runtime over the step
+# floor run just before it, and the range of those ratios is printed and
+# kept (ratio_to_step_floor_range, `repeats`). The sampled run of step 3 is
+# not a repeat: reading every robot's smaps_rollup costs CPU while it ticks
+# (its own figures are kept in `sampled_run`). Both sides measure the same
+# ticks of the scenario, from tick 0 (the step floor runs with --warmup 0).
+# Every run's digest must match.
 # A row counts only when the runtime exited 0 and its trace digest equals the
 # reference's, the fault run exited 0 and reported the kill, and neither run
 # left shared-memory files (/dev/shm/fpf<uid>_RUNID.*) behind; anything else is
@@ -76,7 +79,7 @@ set -euo pipefail
 
 ROBOTS="8,64,256,1024,2048,4096"
 TICKS=300
-REPEATS=3
+REPEATS=5
 OUT="out/stress/stress.json"
 TIMEOUT_S=""
 DEADLINE_MS=""
@@ -586,10 +589,16 @@ def runtime_outcome(code, o, e, leftovers, shm_left, reasons, what="runtime"):
     return m
 
 
+def step_floor_args(scen):
+    """The step floor on `scen`, over the ticks the runtime's rate covers:
+    from tick 0 (the floor's default warm-up would skip the first tenth)."""
+    return ["--variant", "futex-step", "--scenario", scen, "--warmup", "0"]
+
+
 def step_floor(n, scen, timeout, reasons):
     """The step floor's ticks/s on `scen` (None if it failed)."""
-    code, o, e = run_cmd([floor, "--robots", str(n), "--ticks", str(ticks), "--json",
-                          "--variant", "futex-step", "--scenario", scen], timeout)
+    code, o, e = run_cmd([floor, "--robots", str(n), "--ticks", str(ticks), "--json"] + step_floor_args(scen),
+                         timeout)
     if code != 0:
         reasons.append("step floor " + ("timed out" if code is None else f"exited {code}") + f": {e}")
         return None
@@ -597,7 +606,7 @@ def step_floor(n, scen, timeout, reasons):
 
 
 def repeat(n, scen, d, timeout, r, reasons):
-    """Repeat `r` (from 1): the step floor, then the runtime, unsampled."""
+    """Repeat `r` (from 0): the step floor, then the runtime, unsampled."""
     log(f"N={n}: repeat {r + 1} of {repeats}: step floor, then the runtime")
     out = {"step_floor": step_floor(n, scen, timeout, reasons), "runtime": None, "digest": None}
     rid = f"st{n}r{r}-{os.getpid() % 100000}"
@@ -675,7 +684,7 @@ for n in ns:
     log(f"N={n}: wake-up floor")
     # Two invocations, so a failed step floor keeps the empty floors' figures.
     for variants, extra in ((("pipe", "futex"), []),
-                            (("futex_step",), ["--variant", "futex-step", "--scenario", scen])):
+                            (("futex_step",), step_floor_args(scen))):
         code, o, e = run_cmd([floor, "--robots", str(n), "--ticks", str(ticks), "--json"] + extra, timeout)
         if code == 0:
             fl = json.loads(o)
@@ -698,9 +707,9 @@ for n in ns:
     else:
         reasons.append("reference " + ("timed out" if code is None else f"exited {code}") + f": {e}")
 
-    # 3. The multi-process runtime, then (--repeats) the step floor and the
-    # runtime again, alternating, so that each repeat's ratio pairs runs
-    # taken a few seconds apart on a VM whose speed drifts.
+    # 3. The multi-process runtime, sampled; then (--repeats) the step floor
+    # and the runtime, unsampled, alternating, so that each repeat's ratio
+    # pairs runs taken a few seconds apart on a VM whose speed drifts.
     rid = f"st{n}-{os.getpid() % 100000}"
     log(f"N={n}: multi-process runtime (run id {rid}, timeout {timeout:.0f} s)")
     code, o, e, samples, sampled, wall, leftovers, shm_left = run_runtime(n, scen, d, rid, timeout)
@@ -711,9 +720,8 @@ for n in ns:
         row.update(runtime_figures(m))
         row["wake"] = m.get("runtime", {}).get("wake")
         row["runtime_failures"] = len(m.get("runtime", {}).get("failures") or [])
-    first = {"step_floor": row["floor_ticks_per_second"]["futex_step"],
-             "runtime": row["ticks_per_second"], "digest": row["digest"]}
-    row["repeats"] = [first] + [repeat(n, scen, d, timeout, r, reasons) for r in range(1, repeats)]
+    row["sampled_run"] = {"ticks_per_second": row["ticks_per_second"], "digest": row["digest"]}
+    row["repeats"] = [repeat(n, scen, d, timeout, r, reasons) for r in range(repeats)]
     if samples:
         full = [s for s in samples if s[0] >= n] or samples
         robots_seen, pss, fds, rfds = full[-1]
@@ -771,7 +779,7 @@ for n in ns:
     else:
         reasons += fault_run(n, d, timeout, row)
     if row["digest"] is not None and row["reference_digest"] is not None:
-        digests = [rp["digest"] for rp in row["repeats"] if rp["digest"] is not None]
+        digests = [row["digest"]] + [rp["digest"] for rp in row["repeats"] if rp["digest"] is not None]
         row["digest_match"] = all(dg == row["reference_digest"] for dg in digests)
         if not row["digest_match"]:
             reasons.append("trace digest differs from the reference's")

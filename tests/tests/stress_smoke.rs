@@ -69,6 +69,12 @@ fn stress_script_smoke_run_reports_matching_rows() {
             assert_eq!(rp["digest"], row["reference_digest"], "{row:#}");
             assert!(rp["ratio_to_step_floor"].as_f64().unwrap() > 0.0);
         }
+        // The sampled run (PSS, descriptors) is not one of the repeats:
+        // the sampler's reads cost CPU while it ticks.
+        assert_eq!(
+            row["sampled_run"]["digest"], row["reference_digest"],
+            "{row:#}"
+        );
         let range = &row["ratio_to_step_floor_range"];
         let (lo, hi) = (range[0].as_f64().unwrap(), range[1].as_f64().unwrap());
         assert!(lo <= ratio && ratio <= hi, "{row:#}");
