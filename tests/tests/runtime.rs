@@ -117,36 +117,116 @@ fn robots_started_with_an_exec_of_their_own_run_the_same_trajectory() {
     assert_clean(&rid);
 }
 
-#[test]
-fn a_robot_binary_without_a_zygote_is_started_with_exec_instead() {
-    let sc = scenario("narrow_passage.toml");
-    let reference = reference_digest(&sc);
-    let out = temp_dir("nozyg");
-    let rid = run_id("nzy");
-    // A robot-agent that refuses --zygote (as one of another version
-    // might), and runs as usual otherwise.
-    let bins = temp_dir("nozygbin");
-    let wrapper = bins.path().join("robot-agent-without-zygote");
+/// A `--robot-bin` that runs the real robot-agent, except as a zygote
+/// (`--zygote`), where it runs `zygote` (shell) instead: a robot binary of
+/// another version, or a broken one.
+fn robot_bin_with_zygote(dir: &TempDir, zygote: &str) -> std::path::PathBuf {
+    let wrapper = dir.path().join("robot-agent-wrapped");
     std::fs::write(
         &wrapper,
         format!(
-            "#!/bin/sh\ncase \"$*\" in *--zygote*) echo 'no zygote here' >&2; exit 2;; esac\nexec '{}' \"$@\"\n",
+            "#!/bin/sh\ncase \"$*\" in *--zygote*)\n{zygote}\nexit 0;;\nesac\nexec '{}' \"$@\"\n",
             bin("robot-agent").display()
         ),
     )
     .unwrap();
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(&wrapper, std::fs::Permissions::from_mode(0o755)).unwrap();
+    wrapper
+}
+
+/// Runs the narrow passage with robots from `robot_bin`; each must then
+/// have started with an exec of its own, on the reference's trajectory,
+/// after a warning with `warning` in it.
+fn assert_exec_instead(tag: &str, robot_bin: &std::path::Path, warning: &str) {
+    let sc = scenario("narrow_passage.toml");
+    let reference = reference_digest(&sc);
+    let out = temp_dir(tag);
+    let rid = run_id(tag);
+    let r = run(
+        coordinator_run(&sc, &out, rid.as_str())
+            .args(["--spawn", "--robot-bin"])
+            .arg(robot_bin),
+        T,
+    );
+    r.expect_code(0);
+    assert!(r.stderr.contains(warning), "{}", r.stderr);
+    let m = assert_run_ok(&out, &reference, 5);
+    assert_eq!(m["runtime"]["forked"], 0, "{:#}", m["runtime"]);
+    assert_eq!(m["runtime"]["spawned"], 5, "{:#}", m["runtime"]);
+    assert_clean(&rid);
+}
+
+#[test]
+fn a_robot_binary_without_a_zygote_is_started_with_exec_instead() {
+    // A robot-agent that refuses --zygote, and runs as usual otherwise.
+    let bins = temp_dir("nozygbin");
+    let refuses = "echo 'no zygote here' >&2; exit 2";
+    assert_exec_instead(
+        "nzy",
+        &robot_bin_with_zygote(&bins, refuses),
+        "no robot zygote",
+    );
+}
+
+#[test]
+fn a_zygote_of_another_protocol_is_not_used() {
+    // It answers `ready` in protocol 99, and would fork anything asked.
+    let bins = temp_dir("zyg99bin");
+    let other = "echo \"ready 99 $$\"; while read -r l; do :; done";
+    assert_exec_instead(
+        "zy99",
+        &robot_bin_with_zygote(&bins, other),
+        "no robot zygote",
+    );
+}
+
+#[test]
+fn a_zygote_that_refuses_a_robot_leaves_it_and_the_rest_to_an_exec() {
+    // Ready in this protocol; then it cannot fork (`error`) at every start.
+    // (The scenario's text ends without a newline, so the first `start`
+    // arrives on its last line.)
+    let bins = temp_dir("zygnobin");
+    let refuses = format!(
+        "echo \"ready {} $$\"; while read -r l; do case \"$l\" in *\"start \"[0-9]*) echo 'error fork: out of memory';; esac; done",
+        ipc_types::zygote::ZYGOTE_PROTOCOL
+    );
+    assert_exec_instead(
+        "zyno",
+        &robot_bin_with_zygote(&bins, &refuses),
+        "every robot from now on starts with its own exec",
+    );
+}
+
+#[test]
+fn a_zygote_that_answers_a_start_with_another_robots_pid_fails_the_run() {
+    // Asked for robot 0, it claims to have started robot 999: the robot
+    // may exist, so the run ends (exit 5) instead of starting a second
+    // process of the same id, and says how to avoid the zygote.
+    let bins = temp_dir("zygbadbin");
+    let lies = format!(
+        "echo \"ready {} $$\"; while read -r l; do case \"$l\" in *\"start \"[0-9]*) echo 'started 999 1';; esac; done",
+        ipc_types::zygote::ZYGOTE_PROTOCOL
+    );
+    let wrapper = robot_bin_with_zygote(&bins, &lies);
+    let sc = scenario("narrow_passage.toml");
+    let out = temp_dir("zybad");
+    let rid = run_id("zybad");
     let r = run(
         coordinator_run(&sc, &out, rid.as_str())
             .args(["--spawn", "--robot-bin"])
             .arg(&wrapper),
         T,
     );
-    r.expect_code(0);
-    assert!(r.stderr.contains("no robot zygote"), "{}", r.stderr);
-    let m = assert_run_ok(&out, &reference, 5);
-    assert_eq!(m["runtime"]["forked"], 0, "{:#}", m["runtime"]);
+    r.expect_code(5);
+    assert!(
+        r.stderr
+            .contains("the robot zygote failed to start robot 0")
+            && r.stderr.contains("--spawn-exec"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(robot_pids(&rid), Vec::<u32>::new());
     assert_clean(&rid);
 }
 
