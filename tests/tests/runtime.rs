@@ -135,6 +135,16 @@ fn robot_bin_with_zygote(dir: &TempDir, zygote: &str) -> std::path::PathBuf {
     wrapper
 }
 
+/// A fake zygote (shell) that is ready in this protocol and answers every
+/// `start` with `answer`. The scenario's text ends without a newline, so
+/// the first `start` arrives on its last line.
+fn zygote_answering(answer: &str) -> String {
+    format!(
+        "echo \"ready {} $$\"; while read -r l; do case \"$l\" in *\"start \"[0-9]*) echo '{answer}';; esac; done",
+        ipc_types::zygote::ZYGOTE_PROTOCOL
+    )
+}
+
 /// Runs the narrow passage with robots from `robot_bin`; each must then
 /// have started with an exec of its own, on the reference's trajectory,
 /// after a warning with `warning` in it.
@@ -184,13 +194,8 @@ fn a_zygote_of_another_protocol_is_not_used() {
 #[test]
 fn a_zygote_that_refuses_a_robot_leaves_it_and_the_rest_to_an_exec() {
     // Ready in this protocol; then it cannot fork (`error`) at every start.
-    // (The scenario's text ends without a newline, so the first `start`
-    // arrives on its last line.)
     let bins = temp_dir("zygnobin");
-    let refuses = format!(
-        "echo \"ready {} $$\"; while read -r l; do case \"$l\" in *\"start \"[0-9]*) echo 'error fork: out of memory';; esac; done",
-        ipc_types::zygote::ZYGOTE_PROTOCOL
-    );
+    let refuses = zygote_answering("error fork: out of memory");
     assert_exec_instead(
         "zyno",
         &robot_bin_with_zygote(&bins, &refuses),
@@ -204,10 +209,7 @@ fn a_zygote_that_answers_a_start_with_another_robots_pid_fails_the_run() {
     // may exist, so the run ends (exit 5) instead of starting a second
     // process of the same id, and says how to avoid the zygote.
     let bins = temp_dir("zygbadbin");
-    let lies = format!(
-        "echo \"ready {} $$\"; while read -r l; do case \"$l\" in *\"start \"[0-9]*) echo 'started 999 1';; esac; done",
-        ipc_types::zygote::ZYGOTE_PROTOCOL
-    );
+    let lies = zygote_answering("started 999 1");
     let wrapper = robot_bin_with_zygote(&bins, &lies);
     let sc = scenario("narrow_passage.toml");
     let out = temp_dir("zybad");
