@@ -145,10 +145,12 @@ fn zygote_answering(answer: &str) -> String {
     )
 }
 
-/// Runs the narrow passage with robots from `robot_bin`; each must then
-/// have started with an exec of its own, on the reference's trajectory,
-/// after a warning with `warning` in it.
-fn assert_exec_instead(tag: &str, robot_bin: &std::path::Path, warning: &str) {
+/// Runs the narrow passage with robots whose zygote runs `zygote`; each
+/// must then have started with an exec of its own, on the reference's
+/// trajectory, after a warning with `warning` in it.
+fn assert_exec_instead(tag: &str, zygote: &str, warning: &str) {
+    let bins = temp_dir(&format!("{tag}bin"));
+    let robot_bin = robot_bin_with_zygote(&bins, zygote);
     let sc = scenario("narrow_passage.toml");
     let reference = reference_digest(&sc);
     let out = temp_dir(tag);
@@ -156,7 +158,7 @@ fn assert_exec_instead(tag: &str, robot_bin: &std::path::Path, warning: &str) {
     let r = run(
         coordinator_run(&sc, &out, rid.as_str())
             .args(["--spawn", "--robot-bin"])
-            .arg(robot_bin),
+            .arg(&robot_bin),
         T,
     );
     r.expect_code(0);
@@ -170,37 +172,23 @@ fn assert_exec_instead(tag: &str, robot_bin: &std::path::Path, warning: &str) {
 #[test]
 fn a_robot_binary_without_a_zygote_is_started_with_exec_instead() {
     // A robot-agent that refuses --zygote, and runs as usual otherwise.
-    let bins = temp_dir("nozygbin");
     let refuses = "echo 'no zygote here' >&2; exit 2";
-    assert_exec_instead(
-        "nzy",
-        &robot_bin_with_zygote(&bins, refuses),
-        "no robot zygote",
-    );
+    assert_exec_instead("nzy", refuses, "no robot zygote");
 }
 
 #[test]
 fn a_zygote_of_another_protocol_is_not_used() {
     // It answers `ready` in protocol 99, and would fork anything asked.
-    let bins = temp_dir("zyg99bin");
     let other = "echo \"ready 99 $$\"; while read -r l; do :; done";
-    assert_exec_instead(
-        "zy99",
-        &robot_bin_with_zygote(&bins, other),
-        "no robot zygote",
-    );
+    assert_exec_instead("zy99", other, "no robot zygote");
 }
 
 #[test]
 fn a_zygote_that_refuses_a_robot_leaves_it_and_the_rest_to_an_exec() {
     // Ready in this protocol; then it cannot fork (`error`) at every start.
-    let bins = temp_dir("zygnobin");
     let refuses = zygote_answering("error fork: out of memory");
-    assert_exec_instead(
-        "zyno",
-        &robot_bin_with_zygote(&bins, &refuses),
-        "every robot from now on starts with its own exec",
-    );
+    let warning = "every robot from now on starts with its own exec";
+    assert_exec_instead("zyno", &refuses, warning);
 }
 
 #[test]
