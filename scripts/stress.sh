@@ -45,11 +45,13 @@
 # runtime, unsampled: the row's ticks/s, step floor and /step ratio are the
 # medians over these pairs, each pair's ratio is its runtime over the step
 # floor run just before it, and the range of those ratios is printed and
-# kept (ratio_to_step_floor_range, `repeats`). The sampled run of step 3 is
-# not a repeat: reading every robot's smaps_rollup costs CPU while it ticks
-# (its own figures are kept in `sampled_run`). Both sides measure the same
-# ticks of the scenario, from tick 0 (the step floor runs with --warmup 0).
-# Every run's digest must match.
+# kept (ratio_to_step_floor_range, `repeats`); the events and Zenoh ratios
+# divide that median too. The sampled run of step 3 is not a repeat:
+# reading every robot's smaps_rollup costs CPU while it ticks. It gives the
+# row's start-up, tick latency, PSS and descriptors, and its own ticks/s
+# (`sampled_run`, beside step 1's step floor). Both sides measure the
+# scenario from tick 0 (the step floor runs with --warmup 0). Every run's
+# digest must match; no repeat runs after the sampled run failed.
 # A row counts only when the runtime exited 0 and its trace digest equals the
 # reference's, the fault run exited 0 and reported the kill, and neither run
 # left shared-memory files (/dev/shm/fpf<uid>_RUNID.*) behind; anything else is
@@ -647,7 +649,7 @@ for n in ns:
     row = {"robots": n, "ticks": ticks, "status": "failed", "reason": None,
            "deadline_ms": int(deadline_ms) if deadline_ms else None,
            "ticks_per_second": None,
-           "ticks_per_second_source": "coordinator: median over windows of 50 ticks (runtime.windowed_ticks_per_second)",
+           "ticks_per_second_source": "the median over the repeats of the coordinator's median over windows of 50 ticks (runtime.windowed_ticks_per_second)",
            "ticks_per_second_overall": None, "wake": None,
            "events": None, "futex_gain_over_events": None,
            "tick_latency_us": None, "reference_ticks_per_second": None,
@@ -663,7 +665,7 @@ for n in ns:
            "digest_match": None, "digest": None, "reference_digest": None,
            "notify_shortfalls": None, "runtime_failures": None, "wall_s": None,
            "shm_leftovers": None, "zenoh": None, "zenoh_tick_over_iceoryx2_tick": None,
-           "repeats": None, "ticks_per_second_range": None,
+           "sampled_run": None, "repeats": None, "ticks_per_second_range": None,
            "step_floor_ticks_per_second_range": None, "ratio_to_step_floor_range": None,
            "robot_profile": profile, "machine": machine}
     reasons = []
@@ -720,8 +722,11 @@ for n in ns:
         row.update(runtime_figures(m))
         row["wake"] = m.get("runtime", {}).get("wake")
         row["runtime_failures"] = len(m.get("runtime", {}).get("failures") or [])
-    row["sampled_run"] = {"ticks_per_second": row["ticks_per_second"], "digest": row["digest"]}
-    row["repeats"] = [repeat(n, scen, d, timeout, r, reasons) for r in range(repeats)]
+    row["sampled_run"] = {"ticks_per_second": row["ticks_per_second"], "digest": row["digest"],
+                          "step_floor_ticks_per_second": row["floor_ticks_per_second"]["futex_step"]}
+    row["repeats"] = [repeat(n, scen, d, timeout, r, reasons) for r in range(repeats)] if m is not None else []
+    # From here on the row's ticks/s and step floor are the repeats' medians.
+    step_ratio = summarise_repeats(row)
     if samples:
         full = [s for s in samples if s[0] >= n] or samples
         robots_seen, pss, fds, rfds = full[-1]
@@ -783,7 +788,6 @@ for n in ns:
         row["digest_match"] = all(dg == row["reference_digest"] for dg in digests)
         if not row["digest_match"]:
             reasons.append("trace digest differs from the reference's")
-    step_ratio = summarise_repeats(row)
     tps = row["ticks_per_second"]
     row["ratio_to_reference"] = ratio(tps, row["reference_ticks_per_second"])
     row["multi_tick_over_reference_tick"] = ratio(row["reference_ticks_per_second"], tps)

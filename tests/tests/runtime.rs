@@ -147,8 +147,8 @@ fn zygote_answering(answer: &str) -> String {
 
 /// Runs the narrow passage with robots whose zygote runs `zygote`; each
 /// must then have started with an exec of its own, on the reference's
-/// trajectory, after a warning with `warning` in it.
-fn assert_exec_instead(tag: &str, zygote: &str, warning: &str) {
+/// trajectory, after a warning with each of `warnings` in it.
+fn assert_exec_instead(tag: &str, zygote: &str, warnings: &[&str]) {
     let bins = temp_dir(&format!("{tag}bin"));
     let robot_bin = robot_bin_with_zygote(&bins, zygote);
     let sc = scenario("narrow_passage.toml");
@@ -162,7 +162,9 @@ fn assert_exec_instead(tag: &str, zygote: &str, warning: &str) {
         T,
     );
     r.expect_code(0);
-    assert!(r.stderr.contains(warning), "{}", r.stderr);
+    for w in warnings {
+        assert!(r.stderr.contains(w), "no `{w}` in: {}", r.stderr);
+    }
     let m = assert_run_ok(&out, &reference, 5);
     assert_eq!(m["runtime"]["forked"], 0, "{:#}", m["runtime"]);
     assert_eq!(m["runtime"]["spawned"], 5, "{:#}", m["runtime"]);
@@ -173,14 +175,14 @@ fn assert_exec_instead(tag: &str, zygote: &str, warning: &str) {
 fn a_robot_binary_without_a_zygote_is_started_with_exec_instead() {
     // A robot-agent that refuses --zygote, and runs as usual otherwise.
     let refuses = "echo 'no zygote here' >&2; exit 2";
-    assert_exec_instead("nzy", refuses, "no robot zygote");
+    assert_exec_instead("nzy", refuses, &["no robot zygote"]);
 }
 
 #[test]
 fn a_zygote_of_another_protocol_is_not_used() {
-    // It answers `ready` in protocol 99, and would fork anything asked.
+    // It answers `ready` in protocol 99 (and nothing after).
     let other = "echo \"ready 99 $$\"; while read -r l; do :; done";
-    assert_exec_instead("zy99", other, "no robot zygote");
+    assert_exec_instead("zy99", other, &["no robot zygote", "zygote protocol 99"]);
 }
 
 #[test]
@@ -188,16 +190,17 @@ fn a_zygote_that_refuses_a_robot_leaves_it_and_the_rest_to_an_exec() {
     // Ready in this protocol; then it cannot fork (`error`) at every start.
     let refuses = zygote_answering("error fork: out of memory");
     let warning = "every robot from now on starts with its own exec";
-    assert_exec_instead("zyno", &refuses, warning);
+    assert_exec_instead("zyno", &refuses, &[warning, "out of memory"]);
 }
 
 #[test]
 fn a_zygote_that_answers_a_start_with_another_robots_pid_fails_the_run() {
-    // Asked for robot 0, it claims to have started robot 999: the robot
-    // may exist, so the run ends (exit 5) instead of starting a second
-    // process of the same id, and says how to avoid the zygote.
+    // Asked for robot 0, it claims to have started robot 999 (with a pid
+    // that could be a robot's): the robot may exist, so the run ends
+    // instead of starting a second process of the same id, and says how
+    // to avoid the zygote.
     let bins = temp_dir("zygbadbin");
-    let lies = zygote_answering("started 999 1");
+    let lies = zygote_answering("started 999 4242");
     let wrapper = robot_bin_with_zygote(&bins, &lies);
     let sc = scenario("narrow_passage.toml");
     let out = temp_dir("zybad");
@@ -208,10 +211,11 @@ fn a_zygote_that_answers_a_start_with_another_robots_pid_fails_the_run() {
             .arg(&wrapper),
         T,
     );
-    r.expect_code(5);
+    r.expect_code(ipc_types::exit::coordinator::IPC);
     assert!(
         r.stderr
             .contains("the robot zygote failed to start robot 0")
+            && r.stderr.contains("expected `started 0`")
             && r.stderr.contains("--spawn-exec"),
         "{}",
         r.stderr

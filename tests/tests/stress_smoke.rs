@@ -70,11 +70,18 @@ fn stress_script_smoke_run_reports_matching_rows() {
             assert!(rp["ratio_to_step_floor"].as_f64().unwrap() > 0.0);
         }
         // The sampled run (PSS, descriptors) is not one of the repeats:
-        // the sampler's reads cost CPU while it ticks.
+        // the sampler's reads cost CPU while it ticks. Each repeat is a
+        // run of its own.
         assert_eq!(
             row["sampled_run"]["digest"], row["reference_digest"],
             "{row:#}"
         );
+        assert!(row["sampled_run"]["ticks_per_second"].as_f64().unwrap() > 0.0);
+        let n = row["robots"].as_u64().unwrap();
+        for r in 0..2 {
+            let repeat = dir.join(format!("work/n{n}/run_r{r}.json"));
+            assert!(repeat.is_file(), "{} missing", repeat.display());
+        }
         let range = &row["ratio_to_step_floor_range"];
         let (lo, hi) = (range[0].as_f64().unwrap(), range[1].as_f64().unwrap());
         assert!(lo <= ratio && ratio <= hi, "{row:#}");
