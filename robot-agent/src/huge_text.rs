@@ -94,13 +94,11 @@ fn anon_huge_in(at: usize) -> io::Result<usize> {
     let mut inside = false;
     for line in smaps.lines() {
         // A mapping's head is `start-end perms ...`; its fields follow.
-        let range = line
-            .split_whitespace()
-            .next()
-            .and_then(|r| r.split_once('-'));
-        if let Some((a, b)) = range.filter(|_| !line.ends_with("kB")) {
-            let (a, b) = (usize::from_str_radix(a, 16), usize::from_str_radix(b, 16));
-            inside = matches!((a, b), (Ok(a), Ok(b)) if a <= at && at < b);
+        if let Some((a, b)) = Some(line)
+            .filter(|l| !l.ends_with("kB"))
+            .and_then(mapping_range)
+        {
+            inside = a <= at && at < b;
         } else if let Some(v) = line.strip_prefix("AnonHugePages:").filter(|_| inside) {
             let kib = v.trim().trim_end_matches("kB").trim().parse::<usize>();
             return kib.map(|k| k * 1024).map_err(io::Error::other);
@@ -160,22 +158,20 @@ fn text_range() -> io::Result<(usize, usize)> {
     let exe = std::fs::read_link("/proc/self/exe")?;
     let exe = exe.to_string_lossy();
     let maps = std::fs::read_to_string("/proc/self/maps")?;
-    for line in maps.lines() {
-        let mut f = line.split_whitespace();
-        let (Some(range), Some(perms)) = (f.next(), f.next()) else {
-            continue;
-        };
-        if perms != "r-xp" || !line.ends_with(exe.as_ref()) {
-            continue;
-        }
-        let parse = |s: &str| usize::from_str_radix(s, 16).ok();
-        if let Some((a, b)) = range.split_once('-') {
-            if let (Some(a), Some(b)) = (parse(a), parse(b)) {
-                return Ok((a, b));
-            }
-        }
-    }
-    Err(io::Error::other("no executable mapping of this binary"))
+    maps.lines()
+        .filter(|l| l.split_whitespace().nth(1) == Some("r-xp") && l.ends_with(exe.as_ref()))
+        .find_map(mapping_range)
+        .ok_or_else(|| io::Error::other("no executable mapping of this binary"))
+}
+
+/// `[start, end)` of a `/proc/self/maps` or `smaps` mapping line
+/// (`start-end perms ...`, hexadecimal); `None` for any other line.
+fn mapping_range(line: &str) -> Option<(usize, usize)> {
+    let (a, b) = line.split_whitespace().next()?.split_once('-')?;
+    Some((
+        usize::from_str_radix(a, 16).ok()?,
+        usize::from_str_radix(b, 16).ok()?,
+    ))
 }
 
 #[cfg(test)]
