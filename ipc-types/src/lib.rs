@@ -24,6 +24,7 @@ pub mod common;
 pub mod exit;
 pub mod names;
 pub mod run;
+pub mod run_lock;
 pub mod seqlock;
 pub mod tunables;
 pub mod wake;
@@ -40,6 +41,7 @@ pub use run::{
     run_config, run_root_path, shm_prefix, user_root, RunError, RunId, RunIdError, RUN_ID_MAX_LEN,
     SHM_DIR, USER_ROOT_PREFIX,
 };
+pub use run_lock::{run_lock_path, NodeCreation, RunCleanup, LOCK_WAIT};
 pub use wire::{
     AnnounceHeader, Report, ReportHeader, ReportKind, RobotSlot, SlotStatus, SnapshotHeader,
     SnapshotKind, PROTOCOL_VERSION, SCENARIO_HASH_LEN,

@@ -50,6 +50,7 @@ use std::str::FromStr;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{SystemTime, UNIX_EPOCH};
 
+use crate::run_lock::RunCleanup;
 use iceoryx2::config::Config;
 use iceoryx2::prelude::{FileName, NodeBuilder, SemanticString};
 
@@ -268,6 +269,14 @@ pub enum RunError {
         /// Owner, type or mode that disqualified it.
         why: String,
     },
+    /// The run's lock stayed held for [`crate::run_lock::LOCK_WAIT`].
+    #[error("the run's lock {path} stayed held for {secs} s: a process of the run stopped while it created its node or removed the run's files (`fuser {path}` names it); end that process and start again")]
+    Locked {
+        /// The lock file ([`crate::run_lock::run_lock_path`]).
+        path: PathBuf,
+        /// How long this process waited.
+        secs: f64,
+    },
     /// A system call failed.
     #[error("{what} {path}: {source}")]
     Io {
@@ -312,7 +321,7 @@ fn ours(meta: &std::fs::Metadata, uid: u32, want_dir: bool) -> Result<(), String
 
 /// Creates the user root `0700` if missing and checks it is this user's
 /// private directory. Returns `false` if it does not exist and `create` is off.
-fn check_user_root(uid: u32, create: bool) -> Result<bool, RunError> {
+pub(crate) fn check_user_root(uid: u32, create: bool) -> Result<bool, RunError> {
     check_private_dir(&user_root_of(uid), uid, create)
 }
 
@@ -443,6 +452,22 @@ pub fn foreign_entries(run: &RunId) -> io::Result<Vec<(PathBuf, String)>> {
 /// A path that is not this user's is refused ([`RunError::NotOurs`]), never used or removed.
 pub fn prepare_run(run: &RunId) -> Result<(), RunError> {
     let uid = effective_uid();
+    check_run_id(run)?;
+    check_user_root(uid, true)?;
+    if ensure_global_mgmt(run, uid)? {
+        let foreign = foreign_entries(run).map_err(io_err("list", Path::new(SHM_DIR)))?;
+        if let Some((path, why)) = foreign.into_iter().next() {
+            // A refused run leaves nothing: the segment was this call's.
+            let _ = std::fs::remove_file(global_mgmt_path(run));
+            return Err(RunError::NotOurs { path, why });
+        }
+    }
+    Ok(())
+}
+
+/// Refuses a run id too long for this user's socket paths ([`max_run_id_len`]).
+pub(crate) fn check_run_id(run: &RunId) -> Result<(), RunError> {
+    let uid = effective_uid();
     let max = max_run_id_len(uid);
     if run.0.len() > max {
         return Err(RunError::RunIdTooLong {
@@ -452,15 +477,6 @@ pub fn prepare_run(run: &RunId) -> Result<(), RunError> {
             max,
             root: user_root_of(uid),
         });
-    }
-    check_user_root(uid, true)?;
-    if ensure_global_mgmt(run, uid)? {
-        let foreign = foreign_entries(run).map_err(io_err("list", Path::new(SHM_DIR)))?;
-        if let Some((path, why)) = foreign.into_iter().next() {
-            // A refused run leaves nothing: the segment was this call's.
-            let _ = std::fs::remove_file(global_mgmt_path(run));
-            return Err(RunError::NotOurs { path, why });
-        }
     }
     Ok(())
 }
@@ -574,12 +590,17 @@ fn collect_tree(path: &Path, out: &mut Vec<PathBuf>) -> io::Result<()> {
 pub fn list_run_leftovers(run: &RunId) -> io::Result<Vec<PathBuf>> {
     let mut out = shm_entries(run)?;
     collect_tree(&run_root_path(run), &mut out)?;
+    collect_tree(&crate::run_lock::run_lock_path(run), &mut out)?;
     Ok(out)
 }
 
 /// Removes everything of this user's run from the host: every `/dev/shm` entry starting with
-/// [`shm_prefix`] that this user owns and the whole [`run_root_path`] directory. Returns the
-/// number of removed files (directories are not counted). Missing entries are not an error.
+/// [`shm_prefix`] that this user owns, the whole [`run_root_path`] directory and the run's
+/// lock file, last. Returns the number of removed files (directories and the lock are not
+/// counted). Missing entries are not an error. It removes under the run's exclusive lock
+/// ([`RunCleanup`]), so no node of the run is halfway created meanwhile; a caller that must
+/// first decide whether anything of the run is alive takes that lock itself, decides, and
+/// calls [`RunCleanup::remove_leftovers`].
 ///
 /// Touches only this user's files, also as root (who may unlink anybody's file in the sticky
 /// `/dev/shm`): another user's entry with the run's prefix is left alone, and the root path
@@ -593,6 +614,17 @@ pub fn list_run_leftovers(run: &RunId) -> io::Result<Vec<PathBuf>> {
 /// per-run node-counter segment [`global_mgmt_path`] (persistent by design in iceoryx2 0.10)
 /// and the empty directories below the root path. [`user_root`] itself stays.
 pub fn remove_run_leftovers(run: &RunId) -> io::Result<usize> {
+    match RunCleanup::begin(run) {
+        Ok(cleanup) => cleanup.remove_leftovers(run),
+        Err(e @ RunError::Locked { .. }) => Err(io::Error::new(io::ErrorKind::WouldBlock, e)),
+        // No lock of ours to take (another user's root, an impossible id): no node of
+        // this user's run can be under way below it, and what is ours is removed below.
+        Err(_) => remove_run_files(run),
+    }
+}
+
+/// [`remove_run_leftovers`] without the run's lock: the caller holds it, or there is none.
+pub(crate) fn remove_run_files(run: &RunId) -> io::Result<usize> {
     let mut removed = 0;
     for p in shm_entries(run)? {
         match std::fs::remove_file(&p) {

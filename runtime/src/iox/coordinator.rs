@@ -26,12 +26,20 @@ use ipc_types::common::process_alive;
 use ipc_types::wake::{WakeMode, WakePage};
 use ipc_types::{
     announce_service, done_event, node_builder_keeping, remove_run_leftovers, report_service,
-    run_config, seqlock, snapshot_service, tick_event, AnnounceHeader, Report, ReportHeader,
-    RobotSlot, RunId, SnapshotHeader,
+    run_config, seqlock, snapshot_service, tick_event, AnnounceHeader, NodeCreation, Report,
+    ReportHeader, RobotSlot, RunCleanup, RunError, RunId, SnapshotHeader,
 };
 use std::time::{Duration, Instant};
 
 use TransportError as E;
+
+/// A failure to take the run's lock, as a transport error.
+pub(crate) fn lock_error(e: RunError) -> E {
+    E::Ipc {
+        what: "lock the run's files",
+        detail: e.to_string(),
+    }
+}
 
 /// Names of the live nodes of a run (the coordinator, robots).
 fn live_nodes(run: &RunId) -> Vec<String> {
@@ -272,13 +280,15 @@ impl Iceoryx2Coordinator {
     /// left: through iceoryx2 for dead nodes, file by file only when
     /// nothing is alive.
     pub fn prepare(run: &RunId) -> Result<Leftovers, E> {
+        // No node of the run is halfway created while this looks and removes.
+        let cleanup = RunCleanup::begin(run).map_err(lock_error)?;
         let alive = live_nodes(run);
         if alive.iter().any(|n| n == "coordinator") {
             return Err(E::InUse(run.to_string()));
         }
         let dead_nodes = ipc_types::remove_dead_nodes(run);
         let files = if alive.is_empty() {
-            remove_run_leftovers(run).unwrap_or(0)
+            cleanup.remove_leftovers(run).unwrap_or(0)
         } else {
             0
         };
@@ -299,6 +309,7 @@ impl Iceoryx2Coordinator {
     ) -> Result<Iceoryx2Coordinator, E> {
         // Slack for robots that rejoin while their dead incarnation is not yet cleaned up.
         let nodes = 2 * capacity + 4;
+        let creation = NodeCreation::begin(run).map_err(lock_error)?;
         // The report subscriber holds a sample of every robot process it
         // knows (current and fresh): each may die while it is held.
         let node = node_builder_keeping(run, nodes)
@@ -310,6 +321,7 @@ impl Iceoryx2Coordinator {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(E::ipc("create coordinator node"))?;
+        creation.done();
         // With the futex page the one snapshot sample stays in the
         // service's history, for robots that subscribe after it was sent.
         let history = usize::from(wake == WakeMode::Futex);

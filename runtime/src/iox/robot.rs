@@ -2,6 +2,7 @@
 //! announcement, then the snapshot subscriber, the wake-up and the report
 //! sample.
 
+use super::coordinator::lock_error;
 use super::parent;
 use crate::codec::WireSnapshot;
 use crate::transport::{Announcement, RobotLink, TickWait, TransportError};
@@ -17,8 +18,8 @@ use ipc_types::common::process_alive;
 use ipc_types::wake::{WakeMode, WakePage, Woken};
 use ipc_types::{
     announce_service, done_event, done_event_id, node_builder_keeping, report_service, run_config,
-    seqlock, snapshot_service, tick_event, AnnounceHeader, Report, ReportHeader, ReportKind,
-    RobotSlot, RunId, SnapshotHeader, PROTOCOL_VERSION,
+    seqlock, snapshot_service, tick_event, AnnounceHeader, NodeCreation, Report, ReportHeader,
+    ReportKind, RobotSlot, RunCleanup, RunId, SnapshotHeader, PROTOCOL_VERSION,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -60,6 +61,8 @@ impl RobotNode {
     /// Creates robot `id`'s node in `run`, refusing an id another live
     /// process holds.
     pub fn create(run: &RunId, id: u32) -> Result<RobotNode, E> {
+        // A coordinator starting meanwhile keeps its hands off this node's files.
+        let creation = NodeCreation::begin(run).map_err(lock_error)?;
         let node = node_builder_keeping(run, ROBOT_EXPIRED_CONNECTIONS)
             .map_err(|e| E::Ipc {
                 what: "prepare the run's files",
@@ -69,6 +72,7 @@ impl RobotNode {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
             .map_err(E::ipc("create node"))?;
+        creation.done();
         // Another live process with this robot id: refuse rather than
         // corrupt its reports. An flock on a per-id file is O(1) (listing
         // every node made start-up O(N^2)) and dies with its process.
@@ -566,6 +570,9 @@ pub fn coordinator_alive(run: &RunId) -> bool {
 /// Removes what the run left in shared memory if no process of it is
 /// alive any more (a robot that fails may be the run's last process).
 pub fn clean_up_if_last(run: &RunId) {
+    let Ok(cleanup) = RunCleanup::begin(run) else {
+        return;
+    };
     let mut alive = false;
     let _ = Node::<ipc::Service>::list(&run_config(run), |state| {
         if matches!(state, NodeState::Alive(_)) {
@@ -575,6 +582,6 @@ pub fn clean_up_if_last(run: &RunId) {
         CallbackProgression::Continue
     });
     if !alive {
-        let _ = ipc_types::remove_run_leftovers(run);
+        let _ = cleanup.remove_leftovers(run);
     }
 }
