@@ -76,22 +76,18 @@ def background(args, run_id, **kw):
 
 def remove_leftovers(rid):
     """What a killed run of ours left in shared memory, removed by
-    `coordinator clean` (which knows the run's file names); tried again for
-    up to 10 s while it exits 5 (a process of the run still ending). Plain
-    os calls, as `terminated` needs; its report goes to /dev/null."""
+    `coordinator clean` (which knows the run's file names and waits up to
+    10 s for a process of the run still ending). Plain os calls, as
+    `terminated` needs; its report goes to /dev/null."""
     coord = os.path.join(B, "coordinator")
-    end = time.monotonic() + 10
-    while True:
-        try:
-            pid = os.posix_spawn(coord, [coord, "clean", "--run-id", rid], os.environ,
-                                 file_actions=[(os.POSIX_SPAWN_OPEN, 1, os.devnull, os.O_WRONLY, 0),
-                                               (os.POSIX_SPAWN_OPEN, 2, os.devnull, os.O_WRONLY, 0)])
-            _, status = os.waitpid(pid, 0)
-        except OSError:
-            return
-        if os.waitstatus_to_exitcode(status) != 5 or time.monotonic() > end:
-            return
-        time.sleep(0.2)
+    try:
+        pid = os.posix_spawn(coord, [coord, "clean", "--run-id", rid, "--wait-s", "10"],
+                             os.environ,
+                             file_actions=[(os.POSIX_SPAWN_OPEN, 1, os.devnull, os.O_WRONLY, 0),
+                                           (os.POSIX_SPAWN_OPEN, 2, os.devnull, os.O_WRONLY, 0)])
+        os.waitpid(pid, 0)
+    except OSError:
+        pass
 
 
 def end_started():

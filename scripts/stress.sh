@@ -236,19 +236,16 @@ def kill_group(p, grace=5):
 
 def remove_leftovers(rid):
     """What a killed run of ours left in shared memory: removed by
-    `coordinator clean`, which knows the run's file names; how many files.
-    It exits 5 while a process of the run lives (robots just killed may
-    still be exiting): tried again for up to 10 s."""
-    end = time.monotonic() + 10
-    while True:
-        r = subprocess.run([coord, "clean", "--run-id", rid], capture_output=True, text=True)
-        m = re.search(r"removed (\d+) files", r.stdout)
-        if r.returncode == 0 and m:
-            return int(m.group(1))
-        if r.returncode != 5 or time.monotonic() > end:
-            log(f"coordinator clean --run-id {rid} failed (exit {r.returncode}): {tail(r.stderr)}")
-            return 0
-        time.sleep(0.2)
+    `coordinator clean`, which knows the run's file names and waits up to
+    10 s for the run's processes (robots just killed may still be
+    exiting); how many files."""
+    r = subprocess.run([coord, "clean", "--run-id", rid, "--wait-s", "10"],
+                       capture_output=True, text=True)
+    m = re.search(r"removed (\d+) files", r.stdout)
+    if r.returncode == 0 and m:
+        return int(m.group(1))
+    log(f"coordinator clean --run-id {rid} failed (exit {r.returncode}): {tail(r.stderr)}")
+    return 0
 
 
 def tail(text, n=5):

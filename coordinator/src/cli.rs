@@ -8,6 +8,7 @@ use formation::design_map::{self, Range};
 use formation::scenario::{Scenario, ScenarioError};
 use formation::sim::{self, SimulateError};
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 /// Quasi-centralized formation path planning: reference simulator, design
 /// map, and the multi-process runtime's coordinator.
@@ -61,6 +62,21 @@ pub struct CleanArgs {
     /// Print the run's files, one per line, and remove nothing.
     #[arg(long)]
     pub list: bool,
+    /// While a process of the run lives (robots still ending after a kill,
+    /// its coordinator winding down), look again every 0.1 s for up to
+    /// this many seconds before giving up with exit 5.
+    #[arg(long, default_value_t = 0.0, value_name = "SECS", value_parser = wait_secs)]
+    pub wait_s: f64,
+}
+
+/// A `--wait-s` value: finite and not negative.
+fn wait_secs(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!(
+            "`{s}` is not a number of seconds >= 0 (e.g. --wait-s 10)"
+        )),
+    }
 }
 
 /// Arguments of `plot`.
@@ -311,7 +327,7 @@ fn clean(a: &CleanArgs) -> Result<i32, Failure> {
         return Ok(exit::OK);
     }
     let before = files.len();
-    let left = runtime::iox::Iceoryx2Coordinator::prepare(&run).map_err(|e| match e {
+    let left = prepare_waiting(&run, Duration::from_secs_f64(a.wait_s)).map_err(|e| match e {
         runtime::TransportError::InUse(_) => ipc(format!(
             "run {run} is in use by a live coordinator: end it (it removes its files as it ends), then clean"
         )),
@@ -338,6 +354,26 @@ fn clean(a: &CleanArgs) -> Result<i32, Failure> {
         before, left.dead_nodes
     );
     Ok(exit::OK)
+}
+
+/// [`runtime::iox::Iceoryx2Coordinator::prepare`] again every 0.1 s, for
+/// up to `wait`, while a process of the run (coordinator or robot) lives.
+fn prepare_waiting(
+    run: &ipc_types::RunId,
+    wait: Duration,
+) -> Result<runtime::iox::Leftovers, runtime::TransportError> {
+    let end = Instant::now() + wait;
+    loop {
+        let left = runtime::iox::Iceoryx2Coordinator::prepare(run);
+        let alive = match &left {
+            Ok(l) => l.alive > 0,
+            Err(e) => matches!(e, runtime::TransportError::InUse(_)),
+        };
+        if !alive || Instant::now() >= end {
+            return left;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }
 
 /// `coordinator run`: the multi-process run, then its summary and figures.

@@ -473,6 +473,22 @@ fn coordinator_clean_removes_what_a_killed_run_left_and_refuses_a_live_one() {
     let again = run(&mut coordinator_clean(rid.as_str()), T);
     again.expect_code(0);
     assert!(again.stdout.contains("removed 0 files"), "{again}");
+    // With --wait-s it waits for a live coordinator to end, then cleans.
+    let (coord, _out) = start_a_waiting_coordinator(&sc, &rid, "clean_wait");
+    let pid = coord.id();
+    let ender = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(500));
+        signal(pid, libc::SIGTERM);
+        finish(coord, "ended coordinator".into(), Duration::from_secs(30))
+    });
+    let waited = run(coordinator_clean(rid.as_str()).args(["--wait-s", "30"]), T);
+    assert_eq!(ender.join().unwrap().code(), Some(143));
+    waited.expect_code(0);
+    assert!(waited.stdout.contains("removed"), "{waited}");
+    assert_clean(&rid);
+    let bad = run(coordinator_clean(rid.as_str()).arg("--wait-s=-1"), T);
+    bad.expect_code(ipc_types::exit::coordinator::INVALID_INPUT);
+    assert!(bad.stderr.contains("--wait-s"), "{bad}");
     // A bad id is named with its rule.
     let bad = run(&mut coordinator_clean("a.b"), T);
     bad.expect_code(ipc_types::exit::coordinator::INVALID_INPUT);
