@@ -226,6 +226,19 @@ fn read(path: &Path) -> Result<String, PlotError> {
     })
 }
 
+/// A trace file of an unfinished run (`complete = false`) without a last
+/// line the kill cut short: the run writes whole lines, but a `write` that
+/// SIGKILL interrupts can end mid-line. Rows after the checkpoint are not
+/// covered by its digest, so the cut one is dropped, with a warning.
+fn whole_lines(path: &Path, mut text: String, unfinished: bool) -> String {
+    if unfinished && !text.is_empty() && !text.ends_with('\n') {
+        let keep = text.rfind('\n').map_or(0, |i| i + 1);
+        tracing::warn!(path = %path.display(), bytes = text.len() - keep, "the unfinished run's last line was cut short; dropped");
+        text.truncate(keep);
+    }
+    text
+}
+
 fn parse_err(path: &Path, line: usize, message: impl Into<String>) -> PlotError {
     PlotError::Parse {
         path: path.to_owned(),
@@ -277,9 +290,9 @@ fn field<T: std::str::FromStr>(
         .map_err(|_| parse_err(path, line, format!("bad `{name}`: {s:?}")))
 }
 
-/// Reads `ticks.csv`.
-pub(crate) fn read_ticks(path: &Path) -> Result<Vec<TickRow>, PlotError> {
-    let text = read(path)?;
+/// Reads `ticks.csv` (of an `unfinished` run: [`whole_lines`]).
+pub(crate) fn read_ticks(path: &Path, unfinished: bool) -> Result<Vec<TickRow>, PlotError> {
+    let text = whole_lines(path, read(path)?, unfinished);
     let names = [
         "tick",
         "t",
@@ -374,8 +387,17 @@ impl Run {
             message: issues.to_string(),
         })?;
         let slots = scenario.robots.count;
+        let metrics_path = dir.join("metrics.json");
+        let metrics = match std::fs::read_to_string(&metrics_path) {
+            Ok(t) => serde_json::from_str(&t).unwrap_or_else(|e| {
+                tracing::warn!(path = %metrics_path.display(), error = %e, "metrics.json unreadable; ignored");
+                serde_json::Value::Null
+            }),
+            Err(_) => serde_json::Value::Null,
+        };
+        let unfinished = metrics["complete"] == serde_json::Value::Bool(false);
         let trace_path = dir.join("trace.csv");
-        let text = read(&trace_path)?;
+        let text = whole_lines(&trace_path, read(&trace_path)?, unfinished);
         let names = ["tick", "id", "x", "y", "vx", "vy"];
         let (idx, lines) = columns(&trace_path, &text, &names)?;
         let mut ticks: Vec<u64> = Vec::new();
@@ -444,15 +466,7 @@ impl Run {
                 }
             }
         }
-        let rows = read_ticks(&dir.join("ticks.csv"))?;
-        let metrics_path = dir.join("metrics.json");
-        let metrics = match std::fs::read_to_string(&metrics_path) {
-            Ok(t) => serde_json::from_str(&t).unwrap_or_else(|e| {
-                tracing::warn!(path = %metrics_path.display(), error = %e, "metrics.json unreadable; ignored");
-                serde_json::Value::Null
-            }),
-            Err(_) => serde_json::Value::Null,
-        };
+        let rows = read_ticks(&dir.join("ticks.csv"), unfinished)?;
         check_digest(
             &trace_path,
             &metrics_path,

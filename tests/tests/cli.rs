@@ -309,9 +309,20 @@ fn sigkill_mid_run_leaves_a_readable_checkpoint() {
         "{} rows",
         rows.lines().count()
     );
+    // A write that SIGKILL cuts short can end a file mid-line: here one
+    // is cut on purpose, in both files, as the kill may have done already.
+    for (file, cut) in [("trace.csv", "9999999,0,1.5"), ("ticks.csv", "9999999,0.1")] {
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(out.join(file))
+            .unwrap();
+        std::io::Write::write_all(&mut f, cut.as_bytes()).unwrap();
+    }
     // `plot` accepts the checkpoint: the trace's first ticks are the ones
-    // its digest covers.
-    coordinator(&["plot", out.to_str().unwrap()]).expect_code(0);
+    // its digest covers, and the cut last lines are dropped with a warning.
+    let plotted = coordinator(&["plot", out.to_str().unwrap()]);
+    plotted.expect_code(0);
+    assert!(plotted.stderr.contains("cut short"), "{plotted}");
     let _ = std::fs::remove_dir_all(&out);
 }
 
