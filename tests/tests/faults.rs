@@ -118,6 +118,14 @@ fn a_restart_after_the_zygote_died_starts_the_robot_with_exec() {
         );
         std::thread::sleep(Duration::from_millis(5));
     };
+    // Not before robot 1's kill at tick 800: by then the coordinator has
+    // read every answer of the zygote (ticks start once all have joined).
+    // A zygote killed between a fork and its answer fails the run instead,
+    // by design: the forked robot may live on.
+    while robot_pids(&rid).len() == 5 {
+        assert!(Instant::now() < end, "robot 1 of run {rid} not killed");
+        std::thread::sleep(Duration::from_millis(5));
+    }
     signal(zygote, libc::SIGKILL);
     let r = finish(child, "coordinator".into(), T);
     r.expect_code(0);
