@@ -69,12 +69,15 @@ pub struct CleanArgs {
     pub wait_s: f64,
 }
 
-/// A `--wait-s` value: finite and not negative.
+/// The longest `--wait-s`: a day.
+const MAX_WAIT_S: f64 = 86_400.0;
+
+/// A `--wait-s` value: seconds from 0 to [`MAX_WAIT_S`].
 fn wait_secs(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        Ok(v) if (0.0..=MAX_WAIT_S).contains(&v) => Ok(v),
         _ => Err(format!(
-            "`{s}` is not a number of seconds >= 0 (e.g. --wait-s 10)"
+            "`{s}` is not a number of seconds from 0 to {MAX_WAIT_S} (e.g. --wait-s 10)"
         )),
     }
 }
@@ -326,8 +329,10 @@ fn clean(a: &CleanArgs) -> Result<i32, Failure> {
         }
         return Ok(exit::OK);
     }
-    let before = files.len();
-    let left = prepare_waiting(&run, Duration::from_secs_f64(a.wait_s)).map_err(|e| match e {
+    let (left, before) = prepare_waiting(&run, Duration::from_secs_f64(a.wait_s), || {
+        list().map(|f| f.len())
+    })?;
+    let left = left.map_err(|e| match e {
         runtime::TransportError::InUse(_) => ipc(format!(
             "run {run} is in use by a live coordinator: end it (it removes its files as it ends), then clean"
         )),
@@ -351,26 +356,36 @@ fn clean(a: &CleanArgs) -> Result<i32, Failure> {
     }
     println!(
         "run {run}: removed {} files ({} dead nodes)",
-        before, left.dead_nodes
+        before.saturating_sub(after.len()),
+        left.dead_nodes
     );
     Ok(exit::OK)
 }
 
 /// [`runtime::iox::Iceoryx2Coordinator::prepare`] again every 0.1 s, for
-/// up to `wait`, while a process of the run (coordinator or robot) lives.
+/// up to `wait`, while a process of the run (coordinator or robot) lives;
+/// its last result and how many files `count` found just before it.
 fn prepare_waiting(
     run: &ipc_types::RunId,
     wait: Duration,
-) -> Result<runtime::iox::Leftovers, runtime::TransportError> {
+    count: impl Fn() -> Result<usize, Failure>,
+) -> Result<
+    (
+        Result<runtime::iox::Leftovers, runtime::TransportError>,
+        usize,
+    ),
+    Failure,
+> {
     let end = Instant::now() + wait;
     loop {
+        let before = count()?;
         let left = runtime::iox::Iceoryx2Coordinator::prepare(run);
         let alive = match &left {
             Ok(l) => l.alive > 0,
             Err(e) => matches!(e, runtime::TransportError::InUse(_)),
         };
         if !alive || Instant::now() >= end {
-            return left;
+            return Ok((left, before));
         }
         std::thread::sleep(Duration::from_millis(100));
     }

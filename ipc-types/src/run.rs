@@ -270,7 +270,7 @@ pub enum RunError {
         why: String,
     },
     /// The run's lock stayed held for [`crate::run_lock::LOCK_WAIT`].
-    #[error("the run's lock {path} stayed held for {secs} s: a process of the run stopped while it created its node or removed the run's files (`fuser {path}` names it); end that process and start again")]
+    #[error("the run's lock {path} stayed held for {secs} s: a process of the run that stopped while it created its node or removed the run's files holds it, or thousands start at once (`fuser {path}` names the holders); end a stopped one, or try again")]
     Locked {
         /// The lock file ([`crate::run_lock::run_lock_path`]).
         path: PathBuf,
@@ -616,10 +616,11 @@ pub fn list_run_leftovers(run: &RunId) -> io::Result<Vec<PathBuf>> {
 pub fn remove_run_leftovers(run: &RunId) -> io::Result<usize> {
     match RunCleanup::begin(run) {
         Ok(cleanup) => cleanup.remove_leftovers(run),
-        Err(e @ RunError::Locked { .. }) => Err(io::Error::new(io::ErrorKind::WouldBlock, e)),
         // No lock of ours to take (another user's root, an impossible id): no node of
         // this user's run can be under way below it, and what is ours is removed below.
-        Err(_) => remove_run_files(run),
+        Err(RunError::NotOurs { .. } | RunError::RunIdTooLong { .. }) => remove_run_files(run),
+        Err(e @ RunError::Locked { .. }) => Err(io::Error::new(io::ErrorKind::WouldBlock, e)),
+        Err(e) => Err(io::Error::other(e)),
     }
 }
 

@@ -75,6 +75,8 @@ impl Drop for NodeCreation {
         let path = run_lock_path(&self.run);
         let alone = crate::list_run_leftovers(&self.run).is_ok_and(|l| l == [path.clone()]);
         if alone && names(&path, &self.file).unwrap_or(false) {
+            // Empty directories iceoryx2 may have made go too.
+            let _ = remove_run_files(&self.run);
             let _ = std::fs::remove_file(&path);
         }
     }
@@ -223,6 +225,21 @@ mod tests {
         // A creation given up, with nothing else of the run left, leaves nothing.
         drop(creation);
         assert!(crate::list_run_leftovers(&run).unwrap().is_empty());
+    }
+
+    #[test]
+    fn a_lock_file_unlinked_or_replaced_is_not_the_one_its_path_names() {
+        let run = run_id("lr");
+        let file = lock(&run, libc::LOCK_EX, LOCK_WAIT).unwrap();
+        let path = run_lock_path(&run);
+        assert!(names(&path, &file).unwrap());
+        std::fs::remove_file(&path).unwrap();
+        assert!(!names(&path, &file).unwrap(), "unlinked");
+        let newer = lock(&run, libc::LOCK_SH, LOCK_WAIT).unwrap();
+        assert!(!names(&path, &file).unwrap(), "replaced");
+        assert!(names(&path, &newer).unwrap());
+        drop(newer);
+        crate::remove_run_leftovers(&run).unwrap();
     }
 
     #[test]

@@ -457,10 +457,12 @@ fn coordinator_clean_removes_what_a_killed_run_left_and_refuses_a_live_one() {
     let _ = finish(coord, "killed coordinator".into(), Duration::from_secs(30));
     let left = ipc_types::list_run_leftovers(&rid).unwrap().len();
     assert!(left > 0, "a SIGKILLed coordinator leaves files");
-    // --list names them all and removes none.
+    // --list names them all, the run's lock file among them, and removes none.
     let listed = run(coordinator_clean(rid.as_str()).arg("--list"), T);
     listed.expect_code(0);
     assert_eq!(listed.stdout.lines().count(), left, "{listed}");
+    let lock = ipc_types::run_lock_path(&rid).display().to_string();
+    assert!(listed.stdout.lines().any(|l| l == lock), "{listed}");
     assert_eq!(ipc_types::list_run_leftovers(&rid).unwrap().len(), left);
     let cleaned = run(&mut coordinator_clean(rid.as_str()), T);
     cleaned.expect_code(0);
@@ -484,7 +486,8 @@ fn coordinator_clean_removes_what_a_killed_run_left_and_refuses_a_live_one() {
     let waited = run(coordinator_clean(rid.as_str()).args(["--wait-s", "30"]), T);
     assert_eq!(ender.join().unwrap().code(), Some(143));
     waited.expect_code(0);
-    assert!(waited.stdout.contains("removed"), "{waited}");
+    // Mostly none is left: the coordinator removes its files as it ends.
+    assert!(waited.stdout.contains(" files ("), "{waited}");
     assert_clean(&rid);
     let bad = run(coordinator_clean(rid.as_str()).arg("--wait-s=-1"), T);
     bad.expect_code(ipc_types::exit::coordinator::INVALID_INPUT);

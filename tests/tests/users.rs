@@ -60,8 +60,9 @@ fn fresh_run(tag: &str) -> RunId {
     run_id(tag)
 }
 
-/// Every path of a live run: the `/dev/shm` entries with its prefix, whoever owns them, and
-/// everything (directories too) below the user root's run directory, plus the user root.
+/// Every path of a live run: the `/dev/shm` entries with its prefix, whoever owns them,
+/// everything (directories too) below the user root's run directory, the run's lock file,
+/// plus the user root.
 fn every_path_of(run: &RunId) -> Vec<PathBuf> {
     let prefix = ipc_types::shm_prefix(run);
     let mut out: Vec<PathBuf> = std::fs::read_dir(ipc_types::SHM_DIR)
@@ -71,7 +72,7 @@ fn every_path_of(run: &RunId) -> Vec<PathBuf> {
         .map(|e| e.path())
         .collect();
     out.push(ipc_types::user_root());
-    let mut stack = vec![ipc_types::run_root_path(run)];
+    let mut stack = vec![ipc_types::run_root_path(run), ipc_types::run_lock_path(run)];
     while let Some(p) = stack.pop() {
         let Ok(meta) = std::fs::symlink_metadata(&p) else {
             continue;

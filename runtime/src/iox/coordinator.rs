@@ -27,19 +27,13 @@ use ipc_types::wake::{WakeMode, WakePage};
 use ipc_types::{
     announce_service, done_event, node_builder_keeping, remove_run_leftovers, report_service,
     run_config, seqlock, snapshot_service, tick_event, AnnounceHeader, NodeCreation, Report,
-    ReportHeader, RobotSlot, RunCleanup, RunError, RunId, SnapshotHeader,
+    ReportHeader, RobotSlot, RunCleanup, RunId, SnapshotHeader,
 };
 use std::time::{Duration, Instant};
 
-use TransportError as E;
+use super::lock_error;
 
-/// A failure to take the run's lock, as a transport error.
-pub(crate) fn lock_error(e: RunError) -> E {
-    E::Ipc {
-        what: "lock the run's files",
-        detail: e.to_string(),
-    }
-}
+use TransportError as E;
 
 /// Names of the live nodes of a run (the coordinator, robots).
 fn live_nodes(run: &RunId) -> Vec<String> {
@@ -267,7 +261,8 @@ impl InPlace {
 pub struct Leftovers {
     /// Dead nodes cleaned up through iceoryx2.
     pub dead_nodes: usize,
-    /// Files removed (only when nothing of the run was alive).
+    /// Files removed after the dead nodes' cleanup (only when nothing of
+    /// the run was alive; the run's lock file not counted).
     pub files: usize,
     /// Processes of the run still alive (robots waiting for a coordinator):
     /// while there are any, the run's files stay.
@@ -627,7 +622,10 @@ impl CoordinatorLink for Iceoryx2Coordinator {
         drop(self);
         // Everything of the run goes at once: no per-dead-node cleanup
         // first (iceoryx2's visits every service per node: at N = 2048
-        // with 591 dead robots it ran for minutes).
+        // with 591 dead robots it ran for minutes). Whatever still lives
+        // after the grace loses its files: a robot that did not end after
+        // the stop snapshot, or one started after the run ended. It fails,
+        // and as the run's last process removes what it made again.
         if let Err(e) = remove_run_leftovers(&run) {
             tracing::warn!(error = %e, "could not remove the run's leftovers");
         }

@@ -6,4 +6,12 @@ pub mod parent;
 mod robot;
 
 pub use coordinator::{Iceoryx2Coordinator, Leftovers};
+
+/// A failure to take the run's lock ([`ipc_types::run_lock`]), as a transport error.
+fn lock_error(e: ipc_types::RunError) -> crate::TransportError {
+    crate::TransportError::Ipc {
+        what: "lock the run's files",
+        detail: e.to_string(),
+    }
+}
 pub use robot::{clean_up_if_last, coordinator_alive, Iceoryx2Robot, RobotNode};

@@ -2,7 +2,7 @@
 //! announcement, then the snapshot subscriber, the wake-up and the report
 //! sample.
 
-use super::coordinator::lock_error;
+use super::lock_error;
 use super::parent;
 use crate::codec::WireSnapshot;
 use crate::transport::{Announcement, RobotLink, TickWait, TransportError};
