@@ -322,17 +322,13 @@ fn clean(a: &CleanArgs) -> Result<i32, Failure> {
         ipc_types::list_run_leftovers(&run)
             .map_err(|e| ipc(format!("run {run}: list its files: {e}")))
     };
-    let files = list()?;
     if a.list {
-        for f in &files {
+        for f in list()? {
             println!("{}", f.display());
         }
         return Ok(exit::OK);
     }
-    let (left, before) = prepare_waiting(&run, Duration::from_secs_f64(a.wait_s), || {
-        list().map(|f| f.len())
-    })?;
-    let left = left.map_err(|e| match e {
+    let left = prepare_waiting(&run, Duration::from_secs_f64(a.wait_s)).map_err(|e| match e {
         runtime::TransportError::InUse(_) => ipc(format!(
             "run {run} is in use by a live coordinator: end it (it removes its files as it ends), then clean"
         )),
@@ -356,37 +352,33 @@ fn clean(a: &CleanArgs) -> Result<i32, Failure> {
     }
     println!(
         "run {run}: removed {} files ({} dead nodes)",
-        before.saturating_sub(after.len()),
-        left.dead_nodes
+        left.found, left.dead_nodes
     );
     Ok(exit::OK)
 }
 
 /// [`runtime::iox::Iceoryx2Coordinator::prepare`] again every 0.1 s, for
 /// up to `wait`, while a process of the run (coordinator or robot) lives;
-/// its last result and how many files `count` found just before it.
+/// its last result, with the dead nodes of every pass.
 fn prepare_waiting(
     run: &ipc_types::RunId,
     wait: Duration,
-    count: impl Fn() -> Result<usize, Failure>,
-) -> Result<
-    (
-        Result<runtime::iox::Leftovers, runtime::TransportError>,
-        usize,
-    ),
-    Failure,
-> {
+) -> Result<runtime::iox::Leftovers, runtime::TransportError> {
     let end = Instant::now() + wait;
+    let mut dead_nodes = 0;
     loop {
-        let before = count()?;
         let left = runtime::iox::Iceoryx2Coordinator::prepare(run);
         let alive = match &left {
             Ok(l) => l.alive > 0,
             Err(e) => matches!(e, runtime::TransportError::InUse(_)),
         };
         if !alive || Instant::now() >= end {
-            return Ok((left, before));
+            return left.map(|l| runtime::iox::Leftovers {
+                dead_nodes: dead_nodes + l.dead_nodes,
+                ..l
+            });
         }
+        dead_nodes += left.map_or(0, |l| l.dead_nodes);
         std::thread::sleep(Duration::from_millis(100));
     }
 }

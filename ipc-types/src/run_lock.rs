@@ -140,11 +140,11 @@ fn lock(run: &RunId, op: libc::c_int, wait: Duration) -> Result<File, RunError> 
                 return Ok(file);
             }
             // Unlinked by a removal since it was opened: lock the new file.
-            continue;
-        }
-        let e = io::Error::last_os_error();
-        if e.kind() != io::ErrorKind::WouldBlock {
-            return Err(io_err("lock")(e));
+        } else {
+            let e = io::Error::last_os_error();
+            if e.kind() != io::ErrorKind::WouldBlock {
+                return Err(io_err("lock")(e));
+            }
         }
         if Instant::now() >= end {
             return Err(RunError::Locked {
@@ -233,12 +233,16 @@ mod tests {
         let file = lock(&run, libc::LOCK_EX, LOCK_WAIT).unwrap();
         let path = run_lock_path(&run);
         assert!(names(&path, &file).unwrap());
+        // Still linked elsewhere, so only its identity tells it apart.
+        let aside = path.with_extension("aside");
+        std::fs::hard_link(&path, &aside).unwrap();
         std::fs::remove_file(&path).unwrap();
         assert!(!names(&path, &file).unwrap(), "unlinked");
         let newer = lock(&run, libc::LOCK_SH, LOCK_WAIT).unwrap();
         assert!(!names(&path, &file).unwrap(), "replaced");
         assert!(names(&path, &newer).unwrap());
         drop(newer);
+        std::fs::remove_file(&aside).unwrap();
         crate::remove_run_leftovers(&run).unwrap();
     }
 

@@ -466,8 +466,11 @@ fn coordinator_clean_removes_what_a_killed_run_left_and_refuses_a_live_one() {
     assert_eq!(ipc_types::list_run_leftovers(&rid).unwrap().len(), left);
     let cleaned = run(&mut coordinator_clean(rid.as_str()), T);
     cleaned.expect_code(0);
+    // The lock file goes too, but is not counted.
     assert!(
-        cleaned.stdout.contains(&format!("removed {left} files")),
+        cleaned
+            .stdout
+            .contains(&format!("removed {} files", left - 1)),
         "{left} files were left: {cleaned}"
     );
     assert_clean(&rid);

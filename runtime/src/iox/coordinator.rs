@@ -261,6 +261,9 @@ impl InPlace {
 pub struct Leftovers {
     /// Dead nodes cleaned up through iceoryx2.
     pub dead_nodes: usize,
+    /// The run's files there were before anything was removed, seen under
+    /// the run's lock (the lock file not counted).
+    pub found: usize,
     /// Files removed after the dead nodes' cleanup (only when nothing of
     /// the run was alive; the run's lock file not counted).
     pub files: usize,
@@ -281,6 +284,9 @@ impl Iceoryx2Coordinator {
         if alive.iter().any(|n| n == "coordinator") {
             return Err(E::InUse(run.to_string()));
         }
+        let lock = ipc_types::run_lock_path(run);
+        let found = ipc_types::list_run_leftovers(run)
+            .map_or(0, |l| l.iter().filter(|p| **p != lock).count());
         let dead_nodes = ipc_types::remove_dead_nodes(run);
         let files = if alive.is_empty() {
             cleanup.remove_leftovers(run).unwrap_or(0)
@@ -289,6 +295,7 @@ impl Iceoryx2Coordinator {
         };
         Ok(Leftovers {
             dead_nodes,
+            found,
             files,
             alive: alive.len(),
         })
