@@ -607,7 +607,8 @@ def step_floor(n, scen, timeout, reasons):
 def repeat(n, scen, d, timeout, r, reasons):
     """Repeat `r` (from 0): the step floor, then the runtime, unsampled."""
     log(f"N={n}: repeat {r + 1} of {repeats}: step floor, then the runtime")
-    out = {"step_floor": step_floor(n, scen, timeout, reasons), "runtime": None, "digest": None}
+    out = {"step_floor": step_floor(n, scen, timeout, reasons), "runtime": None, "digest": None,
+           "startup_s": None}
     rid = f"st{n}r{r}-{os.getpid() % 100000}"
     code, o, e, _, _, _, leftovers, shm_left = run_runtime(
         n, scen, d, rid, timeout, tag=f"run_r{r}", extra=["--no-plots"], sample=False)
@@ -615,6 +616,7 @@ def repeat(n, scen, d, timeout, r, reasons):
     if m is not None:
         f = runtime_figures(m)
         out["runtime"], out["digest"] = f["ticks_per_second"], f["digest"]
+        out["startup_s"] = f["startup_s"]
     return out
 
 
@@ -633,6 +635,8 @@ def summarise_repeats(row):
     row["step_floor_ticks_per_second_range"] = [lo, hi] if lo is not None else None
     r_med, lo, hi = med("ratio_to_step_floor")
     row["ratio_to_step_floor_range"] = [lo, hi] if lo is not None else None
+    _, lo, hi = med("startup_s")
+    row["startup_s_range"] = [lo, hi] if lo is not None else None
     return r_med
 
 
@@ -657,7 +661,8 @@ for n in ns:
            "multi_tick_over_reference_tick": None,
            "step_floor_over_futex_floor": None,
            "step_floor_tick_over_reference_tick": None,
-           "startup_s": None, "robot_pss_kib": None, "coordinator_fds": None, "robot_fds_max": None,
+           "startup_s": None, "startup_s_range": None,
+           "robot_pss_kib": None, "coordinator_fds": None, "robot_fds_max": None,
            "detect_ms": None, "detect_ms_note": None, "fault": None,
            "digest_match": None, "digest": None, "reference_digest": None,
            "notify_shortfalls": None, "runtime_failures": None, "wall_s": None,
@@ -815,7 +820,7 @@ def span(lohi):
     return "-" if not lohi else f"{lohi[0]:.2f}-{lohi[1]:.2f}"
 
 
-hdr = f"{'N':>5} {'status':>6} {'ticks/s':>9} {'events':>8} {'p50 us':>9} {'p99 us':>9} {'ref t/s':>9} {'pipe t/s':>9} {'futex t/s':>9} {'step t/s':>9} {'/ref':>6} {'/futex':>6} {'/step':>6} {'/step range':>11} {'start s':>7} {'PSS med/max KiB':>16} {'fds':>6} {'r fds':>5} {'detect ms':>9} digest"
+hdr = f"{'N':>5} {'status':>6} {'ticks/s':>9} {'events':>8} {'p50 us':>9} {'p99 us':>9} {'ref t/s':>9} {'pipe t/s':>9} {'futex t/s':>9} {'step t/s':>9} {'/ref':>6} {'/futex':>6} {'/step':>6} {'/step range':>11} {'start s':>7} {'start range':>11} {'PSS med/max KiB':>16} {'fds':>6} {'r fds':>5} {'detect ms':>9} digest"
 print(hdr)
 for r in rows:
     lat = r["tick_latency_us"] or {}
@@ -829,7 +834,7 @@ for r in rows:
           f"{fmt(r['floor_ticks_per_second']['futex_step'], '.1f'):>9} "
           f"{fmt(r['ratio_to_reference'], '.2f'):>6} {fmt(r['ratio_to_floor']['futex'], '.2f'):>6} "
           f"{fmt(r['ratio_to_floor']['futex_step'], '.2f'):>6} {span(r['ratio_to_step_floor_range']):>11} "
-          f"{fmt(r['startup_s'], '.2f'):>7} {pss_s:>16} {fmt(r['coordinator_fds'], 'd'):>6} {fmt(r['robot_fds_max'], 'd'):>5} {fmt(r['detect_ms'], '.1f'):>9} {dm}")
+          f"{fmt(r['startup_s'], '.2f'):>7} {span(r['startup_s_range']):>11} {pss_s:>16} {fmt(r['coordinator_fds'], 'd'):>6} {fmt(r['robot_fds_max'], 'd'):>5} {fmt(r['detect_ms'], '.1f'):>9} {dm}")
     if r["status"] != "ok":
         print(f"      failed: {r['reason']}")
 print(f"wrote {out_path}")

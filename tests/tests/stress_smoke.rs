@@ -85,6 +85,10 @@ fn stress_script_smoke_run_reports_matching_rows() {
         let range = &row["ratio_to_step_floor_range"];
         let (lo, hi) = (range[0].as_f64().unwrap(), range[1].as_f64().unwrap());
         assert!(lo <= ratio && ratio <= hi, "{row:#}");
+        // The repeats' start-ups, each spawn to all joined.
+        let start = &row["startup_s_range"];
+        let (lo, hi) = (start[0].as_f64().unwrap(), start[1].as_f64().unwrap());
+        assert!(0.0 < lo && lo <= hi, "{row:#}");
         assert!(row["machine"]["caches"].as_str().is_some(), "{row:#}");
         assert!(row["machine"]["nproc"].as_u64().unwrap() > 0, "{row:#}");
         assert_eq!(row["shm_leftovers"], 0, "{row:#}");
