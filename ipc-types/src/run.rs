@@ -615,7 +615,7 @@ pub fn list_run_leftovers(run: &RunId) -> io::Result<Vec<PathBuf>> {
 /// and the empty directories below the root path. [`user_root`] itself stays.
 pub fn remove_run_leftovers(run: &RunId) -> io::Result<usize> {
     match RunCleanup::begin(run) {
-        Ok(cleanup) => cleanup.remove_leftovers(run),
+        Ok(cleanup) => cleanup.remove_leftovers(),
         // No lock of ours to take (another user's root, an impossible id): no node of
         // this user's run can be under way below it, and what is ours is removed below.
         Err(RunError::NotOurs { .. } | RunError::RunIdTooLong { .. }) => remove_run_files(run),

@@ -76,8 +76,7 @@ impl Drop for NodeCreation {
         let alone = crate::list_run_leftovers(&self.run).is_ok_and(|l| l == [path.clone()]);
         if alone && names(&path, &self.file).unwrap_or(false) {
             // Empty directories iceoryx2 may have made go too.
-            let _ = remove_run_files(&self.run);
-            let _ = std::fs::remove_file(&path);
+            let _ = remove_all(&self.run);
         }
     }
 }
@@ -86,8 +85,9 @@ impl Drop for NodeCreation {
 /// node of the run is being created meanwhile.
 #[derive(Debug)]
 pub struct RunCleanup {
-    file: File,
-    path: PathBuf,
+    /// The exclusive lock, released when this is dropped (after the removal).
+    _file: File,
+    run: RunId,
 }
 
 impl RunCleanup {
@@ -95,23 +95,27 @@ impl RunCleanup {
     /// from being created while it lives.
     pub fn begin(run: &RunId) -> Result<RunCleanup, RunError> {
         Ok(RunCleanup {
-            file: lock(run, libc::LOCK_EX, LOCK_WAIT)?,
-            path: run_lock_path(run),
+            _file: lock(run, libc::LOCK_EX, LOCK_WAIT)?,
+            run: run.clone(),
         })
     }
 
     /// Removes everything of this user's run ([`crate::remove_run_leftovers`] says what),
     /// the lock file last; the number of files removed, the lock's not counted.
-    pub fn remove_leftovers(self, run: &RunId) -> io::Result<usize> {
-        let removed = remove_run_files(run)?;
-        match std::fs::remove_file(&self.path) {
-            Ok(()) => {}
-            Err(e) if e.kind() == io::ErrorKind::NotFound => {}
-            Err(e) => return Err(e),
-        }
-        drop(self.file);
-        Ok(removed)
+    pub fn remove_leftovers(self) -> io::Result<usize> {
+        remove_all(&self.run)
     }
+}
+
+/// The run's files, then its lock file; the caller holds the lock exclusively.
+fn remove_all(run: &RunId) -> io::Result<usize> {
+    let removed = remove_run_files(run)?;
+    match std::fs::remove_file(run_lock_path(run)) {
+        Ok(()) => {}
+        Err(e) if e.kind() == io::ErrorKind::NotFound => {}
+        Err(e) => return Err(e),
+    }
+    Ok(removed)
 }
 
 /// Opens (creating it) and `flock`s the run's lock file with `op`, until the path still
@@ -196,7 +200,7 @@ mod tests {
         };
         // The shared lock waits while the exclusive one is held.
         assert!(rx.recv_timeout(Duration::from_millis(100)).is_err());
-        cleanup.remove_leftovers(&run).unwrap();
+        cleanup.remove_leftovers().unwrap();
         rx.recv_timeout(Duration::from_secs(5)).unwrap();
         assert!(
             waiter.join().unwrap(),

@@ -289,7 +289,7 @@ impl Iceoryx2Coordinator {
             .map_or(0, |l| l.iter().filter(|p| **p != lock).count());
         let dead_nodes = ipc_types::remove_dead_nodes(run);
         let files = if alive.is_empty() {
-            cleanup.remove_leftovers(run).unwrap_or(0)
+            cleanup.remove_leftovers().unwrap_or(0)
         } else {
             0
         };

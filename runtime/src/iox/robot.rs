@@ -582,6 +582,6 @@ pub fn clean_up_if_last(run: &RunId) {
         CallbackProgression::Continue
     });
     if !alive {
-        let _ = cleanup.remove_leftovers(run);
+        let _ = cleanup.remove_leftovers();
     }
 }
