@@ -262,10 +262,11 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         let Some(sup) = self.spawned.as_mut() else {
             return Ok(());
         };
-        let until = (*next + SPAWN_BATCH).min(capacity);
-        while *next < until && !stop.requested() {
-            sup.spawn_one(*next)?;
-            *next += 1;
+        if *next < capacity && !stop.requested() {
+            let until = (*next + SPAWN_BATCH).min(capacity);
+            let ids: Vec<u32> = (*next..until).collect();
+            sup.spawn_many(&ids)?;
+            *next = until;
         }
         self.figures.forked = sup.forked();
         if let Some((id, code)) = sup.any_exited().first() {

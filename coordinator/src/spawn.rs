@@ -110,6 +110,11 @@ impl RobotProcess {
         Ok(())
     }
 
+    /// Whether it has been reaped already.
+    pub fn reaped(&self) -> bool {
+        self.status.is_some()
+    }
+
     /// Its exit status if it has exited (reaping it), without blocking.
     pub fn try_wait(&mut self) -> io::Result<Option<ExitStatus>> {
         self.reap(libc::WNOHANG)
@@ -143,6 +148,20 @@ impl RobotProcess {
             }
         }
     }
+}
+
+/// Whether any child of this process has exited and is not reaped yet
+/// (without reaping it): one system call where a `try_wait` of each child
+/// takes one per child.
+pub fn any_child_exited() -> bool {
+    // SAFETY: a zeroed siginfo_t is valid; waitid fills it.
+    let mut info: libc::siginfo_t = unsafe { std::mem::zeroed() };
+    let options = libc::WEXITED | libc::WNOHANG | libc::WNOWAIT;
+    // SAFETY: waitid(2) with a valid siginfo_t; WNOWAIT leaves the child
+    // to be reaped by its owner.
+    let r = unsafe { libc::waitid(libc::P_ALL, 0, &mut info, options) };
+    // SAFETY: si_pid is set by waitid (0 when no child has changed state).
+    r == 0 && unsafe { info.si_pid() } != 0
 }
 
 /// Runs `f` with every signal blocked in this thread: until the child has
@@ -352,6 +371,20 @@ mod tests {
             assert_eq!(libc::fstat(fd, &mut st), 0);
             (st.st_dev, st.st_ino)
         }
+    }
+
+    /// A child that has exited is seen without being reaped: its owner
+    /// still gets its exit code.
+    #[test]
+    fn an_exited_child_is_seen_and_left_to_be_reaped() {
+        let mut p = sh("exit 3").unwrap();
+        let end = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        while !any_child_exited() {
+            assert!(std::time::Instant::now() < end, "the exit was not seen");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        assert_eq!(p.wait().unwrap().code(), Some(3));
+        assert!(p.reaped());
     }
 
     #[test]

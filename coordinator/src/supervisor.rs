@@ -62,13 +62,28 @@ impl Supervisor {
 
     /// Starts (or starts again) the robot-agent of `id`.
     pub fn spawn_one(&mut self, id: u32) -> Result<(), Failure> {
-        let child = match self.fork_from_zygote(id)? {
-            Some(pid) => {
-                self.forked += 1;
-                RobotProcess::adopt(pid)
-            }
-            None => self.exec_one(id)?,
-        };
+        self.spawn_many(&[id])
+    }
+
+    /// Starts (or starts again) the robot-agents of `ids`; those forked
+    /// from the zygote are asked for together.
+    pub fn spawn_many(&mut self, ids: &[u32]) -> Result<(), Failure> {
+        let forked = self.fork_from_zygote(ids)?;
+        for (&id, pid) in ids.iter().zip(forked) {
+            let child = match pid {
+                Some(pid) => {
+                    self.forked += 1;
+                    RobotProcess::adopt(pid)
+                }
+                None => self.exec_one(id)?,
+            };
+            self.replace(id, child);
+        }
+        Ok(())
+    }
+
+    /// Makes `child` robot `id`'s process.
+    fn replace(&mut self, id: u32, child: RobotProcess) {
         if let Some(mut old) = self.children.insert(id, child) {
             // A killed incarnation not reaped yet: reap it now (it is dead
             // or dying) so that it does not stay a zombie.
@@ -76,7 +91,6 @@ impl Supervisor {
             let code = old.wait().ok().and_then(|s| s.code());
             tracing::debug!(robot = id, ?code, "reaped the previous incarnation");
         }
-        Ok(())
     }
 
     /// Robot processes the zygote forked so far (the others had an exec of
@@ -85,13 +99,13 @@ impl Supervisor {
         self.forked
     }
 
-    /// Robot `id`'s pid, forked by the zygote (started at the first call);
-    /// `None` when there is none. A zygote that cannot start, or is gone or
-    /// refuses before forking, leaves this and every later robot to an exec
-    /// of its own. One that was asked and then gave no valid answer may have
-    /// forked the robot already: that fails the run rather than start a
-    /// second process of the same id.
-    fn fork_from_zygote(&mut self, id: u32) -> Result<Option<libc::pid_t>, Failure> {
+    /// The pids of robots `ids`, forked by the zygote (started at the
+    /// first call); `None` for each it did not fork. A zygote that cannot
+    /// start, or is gone or refuses before forking, leaves that robot and
+    /// every later one to an exec of its own. One that was asked and then
+    /// gave no valid answer may have forked the robot already: that fails
+    /// the run rather than start a second process of the same id.
+    fn fork_from_zygote(&mut self, ids: &[u32]) -> Result<Vec<Option<libc::pid_t>>, Failure> {
         if let ZygoteState::Due(announced) = &self.zygote {
             let started = self.argv(0).and_then(|(bin, args)| {
                 mark_cloexec_from(3);
@@ -106,25 +120,35 @@ impl Supervisor {
             };
         }
         let ZygoteState::Running(z) = &mut self.zygote else {
-            return Ok(None);
+            return Ok(vec![None; ids.len()]);
         };
-        match z.spawn(id) {
-            Ok(pid) => Ok(Some(pid)),
-            Err(e @ (SpawnError::NotAsked(_) | SpawnError::Refused(_))) => {
-                tracing::warn!(robot = id, error = %e, "the robot zygote failed; every robot from now on starts with its own exec");
-                self.zygote = ZygoteState::Off;
-                Ok(None)
-            }
-            Err(e @ SpawnError::Asked(_)) => {
-                self.zygote = ZygoteState::Off;
-                Err(Failure::new(
-                    exit::IPC,
-                    anyhow::anyhow!(
-                        "the robot zygote failed to start robot {id}: {e} (run with --spawn-exec to start each robot with its own exec)"
-                    ),
-                ))
+        let mut pids = Vec::with_capacity(ids.len());
+        let mut off = false;
+        for (&id, answer) in ids.iter().zip(z.spawn_many(ids)) {
+            match answer {
+                Ok(pid) => pids.push(Some(pid)),
+                Err(e @ (SpawnError::NotAsked(_) | SpawnError::Refused(_))) => {
+                    if !off {
+                        tracing::warn!(robot = id, error = %e, "the robot zygote failed; every robot from now on starts with its own exec");
+                    }
+                    off = true;
+                    pids.push(None);
+                }
+                Err(e @ SpawnError::Asked(_)) => {
+                    self.zygote = ZygoteState::Off;
+                    return Err(Failure::new(
+                        exit::IPC,
+                        anyhow::anyhow!(
+                            "the robot zygote failed to start robot {id}: {e} (run with --spawn-exec to start each robot with its own exec)"
+                        ),
+                    ));
+                }
             }
         }
+        if off {
+            self.zygote = ZygoteState::Off;
+        }
+        Ok(pids)
     }
 
     /// Starts robot `id` with an exec of its own.
@@ -178,6 +202,11 @@ impl Supervisor {
 
     /// Robots that have already exited, with their exit codes.
     pub fn any_exited(&mut self) -> Vec<(u32, Option<i32>)> {
+        // Checked after every batch of a start-up: one system call, not
+        // one per robot started so far.
+        if !crate::spawn::any_child_exited() && !self.children.values().any(RobotProcess::reaped) {
+            return Vec::new();
+        }
         self.children
             .iter_mut()
             .filter_map(|(id, c)| c.try_wait().ok().flatten().map(|s| (*id, s.code())))

@@ -93,14 +93,56 @@ impl Zygote {
         }
     }
 
-    /// Forks robot `id`'s process; its pid, a child of this process now.
-    pub fn spawn(&mut self, id: u32) -> Result<libc::pid_t, SpawnError> {
-        write_within(
-            self.input.as_raw_fd(),
-            wire::start_line(id).as_bytes(),
-            START_WITHIN,
-        )
-        .map_err(SpawnError::NotAsked)?;
+    /// Forks the processes of robots `ids`, asked for together; each
+    /// one's pid (a child of this process now) or why not, in order.
+    /// After the first answer that is not valid, every later robot's is
+    /// [`SpawnError::Asked`] too: the zygote's state is not known.
+    pub fn spawn_many(&mut self, ids: &[u32]) -> Vec<Result<libc::pid_t, SpawnError>> {
+        let mut out = Vec::with_capacity(ids.len());
+        for chunk in ids.chunks(wire::MAX_ASKED) {
+            if out.iter().any(|r| matches!(r, Err(SpawnError::Asked(_)))) {
+                let why = || io::Error::other("not asked after a lost answer");
+                out.extend(chunk.iter().map(|_| Err(SpawnError::NotAsked(why()))));
+            } else {
+                out.extend(self.ask(chunk));
+            }
+        }
+        out
+    }
+
+    /// [`Zygote::spawn_many`] for at most [`wire::MAX_ASKED`] robots.
+    fn ask(&mut self, ids: &[u32]) -> Vec<Result<libc::pid_t, SpawnError>> {
+        let asked: String = ids.iter().map(|&id| wire::start_line(id)).collect();
+        // One write of at most `PIPE_BUF` bytes is atomic: every line
+        // reached the zygote, or none.
+        if let Err(e) = write_within(self.input.as_raw_fd(), asked.as_bytes(), START_WITHIN) {
+            return ids
+                .iter()
+                .map(|_| {
+                    Err(SpawnError::NotAsked(io::Error::new(
+                        e.kind(),
+                        e.to_string(),
+                    )))
+                })
+                .collect();
+        }
+        let mut lost: Option<String> = None;
+        let mut out = Vec::with_capacity(ids.len());
+        for &id in ids {
+            let answer = match &lost {
+                Some(why) => Err(SpawnError::Asked(io::Error::other(why.clone()))),
+                None => self.answer(id),
+            };
+            if let Err(SpawnError::Asked(e)) = &answer {
+                lost.get_or_insert_with(|| format!("no answer after robot {id}'s: {e}"));
+            }
+            out.push(answer);
+        }
+        out
+    }
+
+    /// The zygote's answer for robot `id`.
+    fn answer(&mut self, id: u32) -> Result<libc::pid_t, SpawnError> {
         let answer = self.read_line(START_WITHIN).map_err(SpawnError::Asked)?;
         match answer {
             Line::Started(i, pid) if i == id => match libc::pid_t::try_from(pid) {
@@ -221,5 +263,68 @@ fn wait_for(fd: libc::c_int, events: libc::c_short, within: Duration) -> io::Res
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A zygote played by `sh -c`: it takes the announcement, answers
+    /// `ready`, then runs `serve` on the requests.
+    fn fake(serve: &str) -> Zygote {
+        let script = format!(
+            "read -r _ _ _ _ _ _ len; head -c \"$len\" >/dev/null; echo \"ready {} $$\"; {serve}",
+            wire::ZYGOTE_PROTOCOL
+        );
+        let announced = Announcement {
+            scenario: "{}".into(),
+            scenario_hash: [0; 32],
+            coordinator_pid: 1,
+            wake: 0,
+        };
+        let args = [c"-c".into(), CString::new(script).expect("script")];
+        let env = [c"PATH=/usr/bin:/bin".into()];
+        Zygote::start(&c"/bin/sh".into(), &args, &env, &announced).expect("fake zygote")
+    }
+
+    /// Every request of a batch is written before any answer is awaited:
+    /// this zygote answers only once it has read all three.
+    #[test]
+    fn a_batch_is_asked_for_at_once_and_answered_in_order() {
+        let mut z = fake(
+            "read -r _ a; read -r _ b; read -r _ c; \
+             echo \"started $a 4001\"; echo \"error no room for $b\"; echo \"started $c 4003\"; \
+             read -r _",
+        );
+        let got = z.spawn_many(&[1, 2, 3]);
+        assert!(matches!(got[0], Ok(4001)), "{got:?}");
+        assert!(
+            matches!(&got[1], Err(SpawnError::Refused(e)) if e == "no room for 2"),
+            "{got:?}"
+        );
+        assert!(matches!(got[2], Ok(4003)), "{got:?}");
+    }
+
+    /// After a lost answer no later robot's is trusted, and none is asked
+    /// for again.
+    #[test]
+    fn after_a_lost_answer_the_rest_are_unknown() {
+        let mut z = fake("read -r _ a; echo \"started $a 4001\"; exit 0");
+        let ids: Vec<u32> = (0..wire::MAX_ASKED as u32 + 2).collect();
+        let got = z.spawn_many(&ids);
+        assert!(matches!(got[0], Ok(4001)), "{:?}", &got[..3]);
+        let asked = &got[1..wire::MAX_ASKED];
+        assert!(
+            asked.iter().all(|r| matches!(r, Err(SpawnError::Asked(_)))),
+            "{asked:?}"
+        );
+        // The second chunk is not written to a zygote in an unknown state.
+        let rest = &got[wire::MAX_ASKED..];
+        assert!(
+            rest.iter()
+                .all(|r| matches!(r, Err(SpawnError::NotAsked(_)))),
+            "{rest:?}"
+        );
     }
 }

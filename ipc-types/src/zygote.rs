@@ -14,7 +14,8 @@
 //!    as its announcement and does not subscribe to the announce service.
 //! 2. Zygote: [`ready_line`] once the model is compiled (or an `error`
 //!    line, then it exits).
-//! 3. Coordinator, per robot: [`start_line`]. Zygote:
+//! 3. Coordinator, per robot: [`start_line`], up to [`MAX_ASKED`] of them
+//!    before it reads their answers. Zygote, per request in order:
 //!    [`started_line`] with the robot process's pid, or an `error` line.
 //!
 //! End of its stdin ends the zygote; its robots live on.
@@ -24,6 +25,12 @@ use crate::wire::AnnounceHeader;
 
 /// The version of these lines; both ends refuse any other.
 pub const ZYGOTE_PROTOCOL: u32 = 2;
+
+/// The most [`start_line`]s the coordinator writes before it reads their
+/// answers: at most 17 bytes each, they fit in one atomic pipe write
+/// (`PIPE_BUF`, 4096 bytes). The zygote forks the robots of the lines it
+/// has read together, then answers them in order.
+pub const MAX_ASKED: usize = 4096 / 17;
 
 /// The first line the coordinator writes: the announcement's header, whose
 /// `len` bytes of canonical scenario JSON follow.

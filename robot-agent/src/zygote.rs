@@ -21,12 +21,17 @@ pub(crate) fn serve(args: &Args, hook: &mut Hook<'_>) -> i32 {
     if unsafe { libc::getppid() } != parent {
         return exit::COORDINATOR_LOST;
     }
-    // Read before this process's own arguments are rewritten below.
-    let original: Vec<String> = std::env::args().skip(1).collect();
+    let me = Zygote {
+        args,
+        // Read before this process's own arguments are rewritten below.
+        original: std::env::args().skip(1).collect(),
+        // Its robots inherit the area: looked up once for all of them.
+        area: argument_area(),
+    };
     // Not a robot of the run to `ps`, `pgrep` or a script counting them.
-    let title = format!("--zygote-of-run\0{}", args.run_id);
-    set_arguments(&title);
-    let mut input = io::stdin().lock();
+    set_arguments(me.area, &format!("--zygote-of-run\0{}", args.run_id));
+    // Its own buffer, to see which requests have already arrived.
+    let mut input = io::BufReader::with_capacity(1 << 16, io::stdin());
     let mut prepared = match read_scenario(&mut input) {
         Ok(p) => Some(p),
         Err(e) => {
@@ -47,24 +52,68 @@ pub(crate) fn serve(args: &Args, hook: &mut Hook<'_>) -> i32 {
     if reply(&wire::ready_line(std::process::id())).is_err() {
         return exit::OK;
     }
-    let mut line = String::new();
-    loop {
-        line.clear();
+    while let Some(lines) = read_requests(&mut input) {
+        if reply(&me.answer(&lines, hook, &mut prepared)).is_err() {
+            break;
+        }
+    }
+    exit::OK
+}
+
+/// The next request line, and those already read after it (up to
+/// [`wire::MAX_ASKED`]); `None` once the coordinator's end is closed.
+fn read_requests(input: &mut io::BufReader<impl io::Read>) -> Option<Vec<String>> {
+    let mut lines = Vec::new();
+    while lines.is_empty() || (lines.len() < wire::MAX_ASKED && input.buffer().contains(&b'\n')) {
+        let mut line = String::new();
         match input.read_line(&mut line) {
-            Ok(0) | Err(_) => return exit::OK,
-            Ok(_) => {}
+            Ok(0) | Err(_) => return None,
+            Ok(_) => lines.push(line),
         }
-        let answer = match wire::parse(line.trim_end()) {
-            Ok(Line::Start(id)) => match start(args, &original, hook, &mut prepared, id) {
-                Ok(pid) => wire::started_line(id, pid),
-                Err(e) => wire::error_line(&format!("cannot start robot {id}: {e}")),
-            },
-            Ok(other) => wire::error_line(&format!("unexpected {other:?}")),
-            Err(e) => wire::error_line(&e.to_string()),
-        };
-        if reply(&answer).is_err() {
-            return exit::OK;
+    }
+    Some(lines)
+}
+
+/// What the zygote's robots inherit besides the compiled scenario.
+struct Zygote<'a> {
+    /// The zygote's own parsed arguments.
+    args: &'a Args,
+    /// Its arguments after `argv[0]`, as given.
+    original: Vec<String>,
+    /// Where its arguments are shown ([`argument_area`]).
+    area: Option<(usize, usize)>,
+}
+
+impl Zygote<'_> {
+    /// One answer line per request line, in order; the robots asked for
+    /// are forked together.
+    fn answer(
+        &self,
+        lines: &[String],
+        hook: &mut Hook<'_>,
+        prepared: &mut Option<Prepared>,
+    ) -> String {
+        let parsed: Vec<_> = lines.iter().map(|l| wire::parse(l.trim_end())).collect();
+        let ids: Vec<u32> = (parsed.iter())
+            .filter_map(|p| match p {
+                Ok(Line::Start(id)) => Some(*id),
+                _ => None,
+            })
+            .collect();
+        let mut started = self.start(&ids, hook, prepared).into_iter();
+        let mut out = String::new();
+        for p in parsed {
+            out += &match p {
+                Ok(Line::Start(id)) => match started.next() {
+                    Some(Ok(pid)) => wire::started_line(id, pid),
+                    Some(Err(e)) => wire::error_line(&format!("cannot start robot {id}: {e}")),
+                    None => wire::error_line(&format!("cannot start robot {id}: no answer")),
+                },
+                Ok(other) => wire::error_line(&format!("unexpected {other:?}")),
+                Err(e) => wire::error_line(&e.to_string()),
+            };
         }
+        out
     }
 }
 
@@ -97,36 +146,80 @@ fn read_scenario(input: &mut impl BufRead) -> Result<Prepared, String> {
     Prepared::from_announcement(announced).map_err(|e| e.to_string())
 }
 
-/// Forks robot `id`'s process (through a middle process that exits at
-/// once); its pid.
-fn start(
-    args: &Args,
-    original: &[String],
-    hook: &mut Hook<'_>,
-    prepared: &mut Option<Prepared>,
-    id: u32,
-) -> io::Result<u32> {
-    // A fork copies only the calling thread: the robot would inherit any
-    // other thread's locks held, and none of its threads.
-    if threads() != Some(1) {
-        return Err(io::Error::other(
-            "the zygote is not single-threaded, so it cannot fork robots",
-        ));
+impl Zygote<'_> {
+    /// Forks the processes of robots `ids`, each through a middle process
+    /// that exits at once; their pids, in order. The middle processes run
+    /// side by side and answer on one pipe, so no robot waits for the one
+    /// before it to be forked.
+    fn start(
+        &self,
+        ids: &[u32],
+        hook: &mut Hook<'_>,
+        prepared: &mut Option<Prepared>,
+    ) -> Vec<io::Result<u32>> {
+        let fail = |e: &io::Error| {
+            ids.iter()
+                .map(|_| Err(io::Error::new(e.kind(), e.to_string())))
+                .collect()
+        };
+        // A fork copies only the calling thread: the robot would inherit
+        // any other thread's locks held, and none of its threads.
+        if threads() != Some(1) {
+            return fail(&io::Error::other(
+                "the zygote is not single-threaded, so it cannot fork robots",
+            ));
+        }
+        let mut fds = [0; 2];
+        // SAFETY: pipe2 fills `fds`.
+        if unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) } != 0 {
+            return fail(&io::Error::last_os_error());
+        }
+        let [answers, answer_out] = fds;
+        let mut pids: Vec<io::Result<u32>> = Vec::with_capacity(ids.len());
+        let mut middles = Vec::with_capacity(ids.len());
+        for (slot, &id) in ids.iter().enumerate() {
+            // SAFETY: this process is single-threaded; the middle process
+            // makes only async-signal-safe calls (fork, write, _exit).
+            match unsafe { libc::fork() } {
+                0 => self.middle(slot as u32, id, answer_out, hook, prepared),
+                -1 => pids.push(Err(io::Error::last_os_error())),
+                middle => {
+                    middles.push(middle);
+                    pids.push(Err(io::Error::other(
+                        "the middle process died before forking",
+                    )));
+                }
+            }
+        }
+        // SAFETY: closing our copy of the write end: the read below ends
+        // once every middle process has written or died.
+        unsafe { libc::close(answer_out) };
+        read_answers(answers, &mut pids, middles.len());
+        for m in middles {
+            let mut status = 0;
+            // SAFETY: reaping our own child; once it is gone its robot
+            // has been handed to the subreaper.
+            unsafe { libc::waitpid(m, &mut status, 0) };
+        }
+        // SAFETY: closing the read end we own.
+        unsafe { libc::close(answers) };
+        pids
     }
-    let mut fds = [0; 2];
-    // SAFETY: pipe2 fills `fds`.
-    if unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) } != 0 {
-        return Err(io::Error::last_os_error());
-    }
-    let [pid_in, pid_out] = fds;
-    // SAFETY: this process is single-threaded; the middle process makes
-    // only async-signal-safe calls (fork, write, _exit).
-    let middle = unsafe { libc::fork() };
-    if middle == 0 {
-        // SAFETY: getpid has no preconditions; fork as above.
+
+    /// The middle process of the robot in `slot`: forks robot `id`, writes
+    /// the slot and the robot's pid (or minus an errno) to `out`, exits.
+    fn middle(
+        &self,
+        slot: u32,
+        id: u32,
+        out: libc::c_int,
+        hook: &mut Hook<'_>,
+        prepared: &mut Option<Prepared>,
+    ) -> ! {
+        // SAFETY: getpid has no preconditions; fork as in `start`.
         let (me, robot) = unsafe { (libc::getpid(), libc::fork()) };
         if robot == 0 {
-            become_robot(args, &robot_arguments(original, id), hook, prepared, id, me);
+            self.become_robot(hook, prepared, id, me);
         }
         let word = if robot > 0 {
             robot
@@ -135,77 +228,86 @@ fn start(
                 .raw_os_error()
                 .unwrap_or(libc::EAGAIN)
         };
-        // SAFETY: a write of 4 bytes to our pipe, then _exit.
+        let record = answer_record(slot, word);
+        // SAFETY: one write of 8 bytes (atomic on a pipe), then _exit.
         unsafe {
-            libc::write(pid_out, (&word as *const i32).cast(), 4);
+            libc::write(out, record.as_ptr().cast(), record.len());
             libc::_exit(0);
         }
     }
-    // SAFETY: closing our copy of the write end.
-    unsafe { libc::close(pid_out) };
-    let result = if middle < 0 {
-        Err(io::Error::last_os_error())
-    } else {
-        let pid = read_pid(pid_in);
-        let mut status = 0;
-        // SAFETY: reaping our own child; once it is gone the robot has
-        // been handed to the subreaper.
-        unsafe { libc::waitpid(middle, &mut status, 0) };
-        pid
-    };
-    // SAFETY: closing the read end we own.
-    unsafe { libc::close(pid_in) };
-    result
 }
 
-/// The middle process's word: the robot's pid, or minus an errno.
-fn read_pid(fd: libc::c_int) -> io::Result<u32> {
-    let mut word = 0i32;
-    // SAFETY: a read of 4 bytes into `word`.
-    let n = unsafe { libc::read(fd, (&mut word as *mut i32).cast(), 4) };
-    match (n, word) {
-        (4, w) if w > 0 => Ok(w as u32),
-        (4, w) => Err(io::Error::from_raw_os_error(-w)),
-        _ => Err(io::Error::other("the middle process died before forking")),
+/// A middle process's answer: its slot and its word, 8 bytes.
+fn answer_record(slot: u32, word: i32) -> [u8; 8] {
+    let mut r = [0; 8];
+    r[..4].copy_from_slice(&slot.to_ne_bytes());
+    r[4..].copy_from_slice(&word.to_ne_bytes());
+    r
+}
+
+/// Reads the answers of `count` middle processes from `fd` into `pids`
+/// (by slot), until all have answered or the pipe's writers are gone.
+fn read_answers(fd: libc::c_int, pids: &mut [io::Result<u32>], count: usize) {
+    let mut bytes = Vec::with_capacity(8 * count);
+    let mut buf = [0u8; 4096];
+    while bytes.len() < 8 * count {
+        // SAFETY: a read into a live buffer of its length.
+        let n = unsafe { libc::read(fd, buf.as_mut_ptr().cast(), buf.len()) };
+        match n {
+            n if n > 0 => bytes.extend_from_slice(&buf[..n as usize]),
+            n if n < 0 && io::Error::last_os_error().kind() == io::ErrorKind::Interrupted => {}
+            _ => break,
+        }
+    }
+    for r in bytes.chunks_exact(8) {
+        let slot = u32::from_ne_bytes(r[..4].try_into().expect("4 bytes")) as usize;
+        let word = i32::from_ne_bytes(r[4..].try_into().expect("4 bytes"));
+        if let Some(p) = pids.get_mut(slot) {
+            *p = match word {
+                w if w > 0 => Ok(w as u32),
+                w => Err(io::Error::from_raw_os_error(-w)),
+            };
+        }
     }
 }
 
 /// The robot process: once handed over by the `middle` process, with
 /// stdin and stdout on `/dev/null` and no descriptor of the zygote's, it
 /// runs robot `id`.
-fn become_robot(
-    args: &Args,
-    title: &str,
-    hook: &mut Hook<'_>,
-    prepared: &mut Option<Prepared>,
-    id: u32,
-    middle: libc::pid_t,
-) -> ! {
-    // SAFETY: getppid, sched_yield, open, dup2 and close_range on this
-    // process's own state.
-    unsafe {
-        // The middle process exits right after the fork: wait for it, so
-        // that the coordinator is this robot's parent when it arms its
-        // parent-death signal.
-        while libc::getppid() == middle {
-            libc::sched_yield();
+impl Zygote<'_> {
+    fn become_robot(
+        &self,
+        hook: &mut Hook<'_>,
+        prepared: &mut Option<Prepared>,
+        id: u32,
+        middle: libc::pid_t,
+    ) -> ! {
+        // SAFETY: getppid, sched_yield, open, dup2 and close_range on this
+        // process's own state.
+        unsafe {
+            // The middle process exits right after the fork: wait for it, so
+            // that the coordinator is this robot's parent when it arms its
+            // parent-death signal.
+            while libc::getppid() == middle {
+                libc::sched_yield();
+            }
+            let null = libc::open(c"/dev/null".as_ptr(), libc::O_RDWR);
+            if null < 0 || libc::dup2(null, 0) != 0 || libc::dup2(null, 1) != 1 {
+                libc::_exit(exit::IPC);
+            }
+            if libc::syscall(libc::SYS_close_range, 3u32, u32::MAX, 0u32) != 0 {
+                close_from_3();
+            }
         }
-        let null = libc::open(c"/dev/null".as_ptr(), libc::O_RDWR);
-        if null < 0 || libc::dup2(null, 0) != 0 || libc::dup2(null, 1) != 1 {
-            libc::_exit(exit::IPC);
-        }
-        if libc::syscall(libc::SYS_close_range, 3u32, u32::MAX, 0u32) != 0 {
-            close_from_3();
-        }
+        // Shown as the robot it is (the zygote's arguments with this id, less
+        // `--zygote`): `ps`, `pgrep -f` and the fault scripts find it by them.
+        set_arguments(self.area, &robot_arguments(&self.original, id));
+        let mut args = self.args.clone();
+        args.id = id;
+        args.zygote = false;
+        let code = exit_code(&args, run_prepared(&args, hook, prepared.take()));
+        std::process::exit(code)
     }
-    // Shown as the robot it is (the zygote's arguments with this id, less
-    // `--zygote`): `ps`, `pgrep -f` and the fault scripts find it by them.
-    set_arguments(title);
-    let mut args = args.clone();
-    args.id = id;
-    args.zygote = false;
-    let code = exit_code(&args, run_prepared(&args, hook, prepared.take()));
-    std::process::exit(code)
 }
 
 /// The number of this process's threads (`/proc/self/status`).
@@ -252,14 +354,15 @@ fn robot_arguments(original: &[String], id: u32) -> String {
 }
 
 /// Rewrites the arguments `/proc/self/cmdline` shows after `argv[0]` to
-/// `rest` (NUL-separated), in place: it fits in the memory the kernel
+/// `rest` (NUL-separated), in place, in `area` (this process's
+/// [`argument_area`], or its zygote's): it fits in the memory the kernel
 /// shows, which this process's own arguments filled. The rest is padded
 /// with NULs, which the kernel shows too (as empty arguments). Nothing is
-/// done if `/proc/self/stat` does not say where that memory is or `rest`
+/// done if `area` is `None` or `rest`
 /// does not fit. Afterwards `std::env::args()` reads the new text through
 /// the old offsets: read the arguments before.
-fn set_arguments(rest: &str) {
-    let Some((start, end)) = argument_area() else {
+fn set_arguments(area: Option<(usize, usize)>, rest: &str) {
+    let Some((start, end)) = area else {
         return;
     };
     // SAFETY: [start, end) is this process's argument area (the kernel's
@@ -293,6 +396,8 @@ fn argument_area() -> Option<(usize, usize)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::Action;
+    use clap::Parser;
     use formation::Scenario;
     use ipc_types::{AnnounceHeader, PROTOCOL_VERSION};
 
@@ -310,6 +415,39 @@ mod tests {
         };
         edit(&mut h);
         [wire::announce_line(&h).as_bytes(), text.as_bytes()].concat()
+    }
+
+    /// Requests already read are answered together, each in its place.
+    #[test]
+    fn requests_that_came_together_are_answered_together_in_order() {
+        let text = b"start 1\nstart 2\nhello\nstart 3\nstart 4";
+        let mut input = io::BufReader::new(&text[..]);
+        let lines = read_requests(&mut input).expect("lines");
+        // The last line has no end yet: it waits for the next round.
+        assert_eq!(lines, ["start 1\n", "start 2\n", "hello\n", "start 3\n"]);
+        assert_eq!(read_requests(&mut input).expect("last"), ["start 4"]);
+        assert!(read_requests(&mut input).is_none());
+
+        // A test binary runs threads, so the zygote refuses every fork
+        // (before forking anything), and says so for each in its place.
+        let args = Args::try_parse_from(["robot-agent", "--run-id", "r", "--id", "0"]);
+        let me = Zygote {
+            args: &args.expect("args"),
+            original: Vec::new(),
+            area: None,
+        };
+        let mut prepared = None;
+        let answers = me.answer(&lines, &mut |_, _| Action::Send, &mut prepared);
+        let answers: Vec<&str> = answers.lines().collect();
+        assert_eq!(answers.len(), 4, "{answers:?}");
+        for (line, id) in [(0, 1), (1, 2), (3, 3)] {
+            let want = format!("error cannot start robot {id}: the zygote is not single-threaded");
+            assert!(answers[line].starts_with(&want), "{answers:?}");
+        }
+        assert!(
+            answers[2].starts_with("error ") && answers[2].contains("hello"),
+            "{answers:?}"
+        );
     }
 
     /// What a forked robot takes as its announcement is the coordinator's
