@@ -154,12 +154,18 @@ impl RobotProcess {
 /// (without reaping it): one system call where a `try_wait` of each child
 /// takes one per child.
 pub fn any_child_exited() -> bool {
+    exited_unreaped(libc::P_ALL, 0)
+}
+
+/// Whether a child of `idtype` and `id` (as for waitid(2)) has exited and
+/// is not reaped yet; it is left to be reaped.
+fn exited_unreaped(idtype: libc::idtype_t, id: libc::id_t) -> bool {
     // SAFETY: a zeroed siginfo_t is valid; waitid fills it.
     let mut info: libc::siginfo_t = unsafe { std::mem::zeroed() };
     let options = libc::WEXITED | libc::WNOHANG | libc::WNOWAIT;
     // SAFETY: waitid(2) with a valid siginfo_t; WNOWAIT leaves the child
     // to be reaped by its owner.
-    let r = unsafe { libc::waitid(libc::P_ALL, 0, &mut info, options) };
+    let r = unsafe { libc::waitid(idtype, id, &mut info, options) };
     // SAFETY: si_pid is set by waitid (0 when no child has changed state).
     r == 0 && unsafe { info.si_pid() } != 0
 }
@@ -374,17 +380,27 @@ mod tests {
     }
 
     /// A child that has exited is seen without being reaped: its owner
-    /// still gets its exit code.
+    /// still gets its exit code. A live one is not seen.
     #[test]
     fn an_exited_child_is_seen_and_left_to_be_reaped() {
-        let mut p = sh("exit 3").unwrap();
+        let mut p = sh("exec sleep 30").unwrap();
+        let pid = p.pid as libc::id_t;
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        assert!(!exited_unreaped(libc::P_PID, pid), "a live child was seen");
+        p.signal(libc::SIGTERM).unwrap();
         let end = std::time::Instant::now() + std::time::Duration::from_secs(10);
-        while !any_child_exited() {
+        while !exited_unreaped(libc::P_PID, pid) {
             assert!(std::time::Instant::now() < end, "the exit was not seen");
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
-        assert_eq!(p.wait().unwrap().code(), Some(3));
+        assert!(any_child_exited());
+        let status = p.wait().unwrap();
+        assert_eq!(status.signal(), Some(libc::SIGTERM));
         assert!(p.reaped());
+        assert!(
+            !exited_unreaped(libc::P_PID, pid),
+            "a reaped child was seen"
+        );
     }
 
     #[test]

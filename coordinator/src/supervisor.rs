@@ -40,7 +40,8 @@ enum ZygoteState {
 }
 
 impl Supervisor {
-    /// No robots yet; [`Supervisor::spawn_one`] starts them, forked from a
+    /// No robots yet; [`Supervisor::spawn_many`] and
+    /// [`Supervisor::spawn_one`] start them, forked from a
     /// zygote that is handed `zygote_announcement` if given.
     pub fn new(
         bin: &Path,
@@ -68,16 +69,23 @@ impl Supervisor {
     /// Starts (or starts again) the robot-agents of `ids`; those forked
     /// from the zygote are asked for together.
     pub fn spawn_many(&mut self, ids: &[u32]) -> Result<(), Failure> {
-        let forked = self.fork_from_zygote(ids)?;
-        for (&id, pid) in ids.iter().zip(forked) {
-            let child = match pid {
-                Some(pid) => {
-                    self.forked += 1;
-                    RobotProcess::adopt(pid)
-                }
-                None => self.exec_one(id)?,
-            };
-            self.replace(id, child);
+        let (forked, lost) = self.fork_from_zygote(ids);
+        // Every robot forked is this process's child: kept before anything
+        // can fail, so that it is signalled and reaped like the others.
+        for (&id, pid) in ids.iter().zip(&forked) {
+            if let Some(pid) = *pid {
+                self.forked += 1;
+                self.replace(id, RobotProcess::adopt(pid));
+            }
+        }
+        if let Some(failure) = lost {
+            return Err(failure);
+        }
+        for (&id, pid) in ids.iter().zip(&forked) {
+            if pid.is_none() {
+                let child = self.exec_one(id)?;
+                self.replace(id, child);
+            }
         }
         Ok(())
     }
@@ -101,11 +109,47 @@ impl Supervisor {
 
     /// The pids of robots `ids`, forked by the zygote (started at the
     /// first call); `None` for each it did not fork. A zygote that cannot
-    /// start, or is gone or refuses before forking, leaves that robot and
-    /// every later one to an exec of its own. One that was asked and then
-    /// gave no valid answer may have forked the robot already: that fails
-    /// the run rather than start a second process of the same id.
-    fn fork_from_zygote(&mut self, ids: &[u32]) -> Result<Vec<Option<libc::pid_t>>, Failure> {
+    /// start, is gone or refuses a robot is not asked again: the robots it
+    /// did not fork, and every later one, start with an exec of their own.
+    /// One that was asked and then gave no valid answer may have forked
+    /// the robot already: the failure returned fails the run rather than
+    /// start a second process of the same id.
+    fn fork_from_zygote(&mut self, ids: &[u32]) -> (Vec<Option<libc::pid_t>>, Option<Failure>) {
+        self.start_zygote();
+        let ZygoteState::Running(z) = &mut self.zygote else {
+            return (vec![None; ids.len()], None);
+        };
+        let answers = z.spawn_many(ids);
+        let (mut lost, mut off) = (None, false);
+        let pids = (ids.iter().zip(answers))
+            .map(|(&id, answer)| match answer {
+                Ok(pid) => Some(pid),
+                Err(e @ (SpawnError::NotAsked(_) | SpawnError::Refused(_))) => {
+                    if !off && lost.is_none() {
+                        tracing::warn!(robot = id, error = %e, "the robot zygote failed; every robot from now on starts with its own exec");
+                    }
+                    off = true;
+                    None
+                }
+                Err(e @ SpawnError::Asked(_)) => {
+                    lost.get_or_insert_with(|| Failure::new(
+                        exit::IPC,
+                        anyhow::anyhow!(
+                            "the robot zygote failed to start robot {id}: {e} (run with --spawn-exec to start each robot with its own exec)"
+                        ),
+                    ));
+                    None
+                }
+            })
+            .collect();
+        if off || lost.is_some() {
+            self.zygote = ZygoteState::Off;
+        }
+        (pids, lost)
+    }
+
+    /// Starts the zygote if it is due (once per run).
+    fn start_zygote(&mut self) {
         if let ZygoteState::Due(announced) = &self.zygote {
             let started = self.argv(0).and_then(|(bin, args)| {
                 mark_cloexec_from(3);
@@ -119,36 +163,6 @@ impl Supervisor {
                 }
             };
         }
-        let ZygoteState::Running(z) = &mut self.zygote else {
-            return Ok(vec![None; ids.len()]);
-        };
-        let mut pids = Vec::with_capacity(ids.len());
-        let mut off = false;
-        for (&id, answer) in ids.iter().zip(z.spawn_many(ids)) {
-            match answer {
-                Ok(pid) => pids.push(Some(pid)),
-                Err(e @ (SpawnError::NotAsked(_) | SpawnError::Refused(_))) => {
-                    if !off {
-                        tracing::warn!(robot = id, error = %e, "the robot zygote failed; every robot from now on starts with its own exec");
-                    }
-                    off = true;
-                    pids.push(None);
-                }
-                Err(e @ SpawnError::Asked(_)) => {
-                    self.zygote = ZygoteState::Off;
-                    return Err(Failure::new(
-                        exit::IPC,
-                        anyhow::anyhow!(
-                            "the robot zygote failed to start robot {id}: {e} (run with --spawn-exec to start each robot with its own exec)"
-                        ),
-                    ));
-                }
-            }
-        }
-        if off {
-            self.zygote = ZygoteState::Off;
-        }
-        Ok(pids)
     }
 
     /// Starts robot `id` with an exec of its own.

@@ -15,8 +15,11 @@ use std::time::{Duration, Instant};
 
 /// How long the zygote may take to read and compile the scenario.
 const READY_WITHIN: Duration = Duration::from_secs(30);
-/// How long one robot's fork may take.
+/// How long the zygote may take for each answer (the first of a batch
+/// comes once all of the batch's robots are forked).
 const START_WITHIN: Duration = Duration::from_secs(10);
+/// The longest answer line read (a robot's is under 30 bytes).
+const LONGEST_LINE: usize = 64 * 1024;
 
 /// Why the zygote did not start a robot.
 #[derive(Debug, thiserror::Error)]
@@ -93,10 +96,12 @@ impl Zygote {
         }
     }
 
-    /// Forks the processes of robots `ids`, asked for together; each
-    /// one's pid (a child of this process now) or why not, in order.
-    /// After the first answer that is not valid, every later robot's is
-    /// [`SpawnError::Asked`] too: the zygote's state is not known.
+    /// Forks the processes of robots `ids`, asked for together (in chunks
+    /// of at most [`wire::MAX_ASKED`]); each one's pid (a child of this
+    /// process now) or why not, in order. After an answer that is missing
+    /// or not valid, the zygote's state is not known: the rest of its
+    /// chunk is [`SpawnError::Asked`], and later chunks are not asked
+    /// ([`SpawnError::NotAsked`]).
     pub fn spawn_many(&mut self, ids: &[u32]) -> Vec<Result<libc::pid_t, SpawnError>> {
         let mut out = Vec::with_capacity(ids.len());
         for chunk in ids.chunks(wire::MAX_ASKED) {
@@ -112,6 +117,7 @@ impl Zygote {
 
     /// [`Zygote::spawn_many`] for at most [`wire::MAX_ASKED`] robots.
     fn ask(&mut self, ids: &[u32]) -> Vec<Result<libc::pid_t, SpawnError>> {
+        debug_assert!(ids.len() <= wire::MAX_ASKED);
         let asked: String = ids.iter().map(|&id| wire::start_line(id)).collect();
         // One write of at most `PIPE_BUF` bytes is atomic: every line
         // reached the zygote, or none.
@@ -159,19 +165,39 @@ impl Zygote {
         }
     }
 
-    /// The next line, waiting at most `within`.
+    /// The next line, waiting at most `within` for all of it (a line may
+    /// come in parts: a batch's answers are not one atomic write).
     fn read_line(&mut self, within: Duration) -> io::Result<Line> {
-        if self.output.buffer().is_empty() {
-            wait_for(self.output.get_ref().as_raw_fd(), libc::POLLIN, within)?;
+        let end = Instant::now() + within;
+        let mut line = Vec::new();
+        loop {
+            if self.output.buffer().is_empty() {
+                let left = end.saturating_duration_since(Instant::now());
+                wait_for(self.output.get_ref().as_raw_fd(), libc::POLLIN, left)?;
+            }
+            // Readable, or holding bytes: this does not block.
+            let buf = self.output.fill_buf()?;
+            if buf.is_empty() {
+                return Err(io::Error::new(
+                    io::ErrorKind::UnexpectedEof,
+                    "the zygote exited (see its message above)",
+                ));
+            }
+            let (part, done) = match buf.iter().position(|&b| b == b'\n') {
+                Some(i) => (&buf[..i], true),
+                None => (buf, false),
+            };
+            line.extend_from_slice(part);
+            let used = part.len() + usize::from(done);
+            self.output.consume(used);
+            if done {
+                break;
+            }
+            if line.len() > LONGEST_LINE {
+                return Err(io::Error::other("the zygote's answer line is too long"));
+            }
         }
-        let mut line = String::new();
-        if self.output.read_line(&mut line)? == 0 {
-            return Err(io::Error::new(
-                io::ErrorKind::UnexpectedEof,
-                "the zygote exited (see its message above)",
-            ));
-        }
-        wire::parse(line.trim_end()).map_err(io::Error::other)
+        wire::parse(String::from_utf8_lossy(&line).trim_end()).map_err(io::Error::other)
     }
 }
 
@@ -307,10 +333,10 @@ mod tests {
     }
 
     /// After a lost answer no later robot's is trusted, and none is asked
-    /// for again.
+    /// for again: this zygote answers one, then garbage, then reads on.
     #[test]
     fn after_a_lost_answer_the_rest_are_unknown() {
-        let mut z = fake("read -r _ a; echo \"started $a 4001\"; exit 0");
+        let mut z = fake("read -r _ a; echo \"started $a 4001\"; echo garbage; cat >/dev/null");
         let ids: Vec<u32> = (0..wire::MAX_ASKED as u32 + 2).collect();
         let got = z.spawn_many(&ids);
         assert!(matches!(got[0], Ok(4001)), "{:?}", &got[..3]);
@@ -319,12 +345,18 @@ mod tests {
             asked.iter().all(|r| matches!(r, Err(SpawnError::Asked(_)))),
             "{asked:?}"
         );
-        // The second chunk is not written to a zygote in an unknown state.
+        // The second chunk is not written, though the zygote still reads.
         let rest = &got[wire::MAX_ASKED..];
-        assert!(
-            rest.iter()
-                .all(|r| matches!(r, Err(SpawnError::NotAsked(_)))),
-            "{rest:?}"
-        );
+        let unasked = |r: &Result<_, SpawnError>| matches!(r, Err(SpawnError::NotAsked(e)) if e.to_string().contains("after a lost answer"));
+        assert!(rest.iter().all(unasked), "{rest:?}");
+    }
+
+    /// An answer that comes in parts is read whole.
+    #[test]
+    fn an_answer_in_parts_is_read_whole() {
+        let mut z =
+            fake("read -r _ a; printf 'star'; sleep 0.2; echo \"ted $a 4001\"; cat >/dev/null");
+        let got = z.spawn_many(&[7]);
+        assert!(matches!(got[0], Ok(4001)), "{got:?}");
     }
 }

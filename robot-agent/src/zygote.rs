@@ -53,11 +53,31 @@ pub(crate) fn serve(args: &Args, hook: &mut Hook<'_>) -> i32 {
         return exit::OK;
     }
     while let Some(lines) = read_requests(&mut input) {
-        if reply(&me.answer(&lines, hook, &mut prepared)).is_err() {
+        let (answers, lost) = me.answer(&lines, hook, &mut prepared);
+        if reply(&answers).is_err() {
             break;
+        }
+        if let Some(why) = lost {
+            // The coordinator reads the end of the answers as a robot that
+            // may exist, and fails its run rather than start it again.
+            eprintln!(
+                "robot-agent zygote: {why}; it may have forked the robot, so the zygote stops"
+            );
+            return exit::IPC;
         }
     }
     exit::OK
+}
+
+/// What became of one robot asked for.
+#[derive(Debug)]
+enum Forked {
+    /// Its process, with this pid.
+    Started(u32),
+    /// Not forked, and why.
+    Refused(io::Error),
+    /// Its middle process ended without saying: the robot may exist.
+    Unknown,
 }
 
 /// The next request line, and those already read after it (up to
@@ -86,13 +106,14 @@ struct Zygote<'a> {
 
 impl Zygote<'_> {
     /// One answer line per request line, in order; the robots asked for
-    /// are forked together.
+    /// are forked together. At a robot whose fate is unknown the answers
+    /// end, with why.
     fn answer(
         &self,
         lines: &[String],
         hook: &mut Hook<'_>,
         prepared: &mut Option<Prepared>,
-    ) -> String {
+    ) -> (String, Option<String>) {
         let parsed: Vec<_> = lines.iter().map(|l| wire::parse(l.trim_end())).collect();
         let ids: Vec<u32> = (parsed.iter())
             .filter_map(|p| match p {
@@ -105,15 +126,20 @@ impl Zygote<'_> {
         for p in parsed {
             out += &match p {
                 Ok(Line::Start(id)) => match started.next() {
-                    Some(Ok(pid)) => wire::started_line(id, pid),
-                    Some(Err(e)) => wire::error_line(&format!("cannot start robot {id}: {e}")),
-                    None => wire::error_line(&format!("cannot start robot {id}: no answer")),
+                    Some(Forked::Started(pid)) => wire::started_line(id, pid),
+                    Some(Forked::Refused(e)) => {
+                        wire::error_line(&format!("cannot start robot {id}: {e}"))
+                    }
+                    Some(Forked::Unknown) | None => {
+                        let why = format!("robot {id}'s middle process ended without its pid");
+                        return (out, Some(why));
+                    }
                 },
                 Ok(other) => wire::error_line(&format!("unexpected {other:?}")),
                 Err(e) => wire::error_line(&e.to_string()),
             };
         }
-        out
+        (out, None)
     }
 }
 
@@ -148,7 +174,7 @@ fn read_scenario(input: &mut impl BufRead) -> Result<Prepared, String> {
 
 impl Zygote<'_> {
     /// Forks the processes of robots `ids`, each through a middle process
-    /// that exits at once; their pids, in order. The middle processes run
+    /// that exits at once; what became of each, in order. The middle processes run
     /// side by side and answer on one pipe, so no robot waits for the one
     /// before it to be forked.
     fn start(
@@ -156,10 +182,10 @@ impl Zygote<'_> {
         ids: &[u32],
         hook: &mut Hook<'_>,
         prepared: &mut Option<Prepared>,
-    ) -> Vec<io::Result<u32>> {
+    ) -> Vec<Forked> {
         let fail = |e: &io::Error| {
-            ids.iter()
-                .map(|_| Err(io::Error::new(e.kind(), e.to_string())))
+            (ids.iter())
+                .map(|_| Forked::Refused(io::Error::new(e.kind(), e.to_string())))
                 .collect()
         };
         // A fork copies only the calling thread: the robot would inherit
@@ -175,19 +201,17 @@ impl Zygote<'_> {
             return fail(&io::Error::last_os_error());
         }
         let [answers, answer_out] = fds;
-        let mut pids: Vec<io::Result<u32>> = Vec::with_capacity(ids.len());
+        let mut pids: Vec<Forked> = Vec::with_capacity(ids.len());
         let mut middles = Vec::with_capacity(ids.len());
         for (slot, &id) in ids.iter().enumerate() {
             // SAFETY: this process is single-threaded; the middle process
             // makes only async-signal-safe calls (fork, write, _exit).
             match unsafe { libc::fork() } {
                 0 => self.middle(slot as u32, id, answer_out, hook, prepared),
-                -1 => pids.push(Err(io::Error::last_os_error())),
+                -1 => pids.push(Forked::Refused(io::Error::last_os_error())),
                 middle => {
                     middles.push(middle);
-                    pids.push(Err(io::Error::other(
-                        "the middle process died before forking",
-                    )));
+                    pids.push(Forked::Unknown);
                 }
             }
         }
@@ -247,7 +271,7 @@ fn answer_record(slot: u32, word: i32) -> [u8; 8] {
 
 /// Reads the answers of `count` middle processes from `fd` into `pids`
 /// (by slot), until all have answered or the pipe's writers are gone.
-fn read_answers(fd: libc::c_int, pids: &mut [io::Result<u32>], count: usize) {
+fn read_answers(fd: libc::c_int, pids: &mut [Forked], count: usize) {
     let mut bytes = Vec::with_capacity(8 * count);
     let mut buf = [0u8; 4096];
     while bytes.len() < 8 * count {
@@ -264,17 +288,18 @@ fn read_answers(fd: libc::c_int, pids: &mut [io::Result<u32>], count: usize) {
         let word = i32::from_ne_bytes(r[4..].try_into().expect("4 bytes"));
         if let Some(p) = pids.get_mut(slot) {
             *p = match word {
-                w if w > 0 => Ok(w as u32),
-                w => Err(io::Error::from_raw_os_error(-w)),
+                w if w > 0 => Forked::Started(w as u32),
+                w if w < 0 => Forked::Refused(io::Error::from_raw_os_error(-w)),
+                _ => Forked::Unknown,
             };
         }
     }
 }
 
-/// The robot process: once handed over by the `middle` process, with
-/// stdin and stdout on `/dev/null` and no descriptor of the zygote's, it
-/// runs robot `id`.
 impl Zygote<'_> {
+    /// The robot process: once handed over by the `middle` process, with
+    /// stdin and stdout on `/dev/null` and no descriptor of the zygote's,
+    /// it runs robot `id`.
     fn become_robot(
         &self,
         hook: &mut Hook<'_>,
@@ -437,7 +462,8 @@ mod tests {
             area: None,
         };
         let mut prepared = None;
-        let answers = me.answer(&lines, &mut |_, _| Action::Send, &mut prepared);
+        let (answers, lost) = me.answer(&lines, &mut |_, _| Action::Send, &mut prepared);
+        assert!(lost.is_none(), "{lost:?}");
         let answers: Vec<&str> = answers.lines().collect();
         assert_eq!(answers.len(), 4, "{answers:?}");
         for (line, id) in [(0, 1), (1, 2), (3, 3)] {
