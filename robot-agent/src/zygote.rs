@@ -174,9 +174,9 @@ fn read_scenario(input: &mut impl BufRead) -> Result<Prepared, String> {
 
 impl Zygote<'_> {
     /// Forks the processes of robots `ids`, each through a middle process
-    /// that exits at once; what became of each, in order. The middle processes run
-    /// side by side and answer on one pipe, so no robot waits for the one
-    /// before it to be forked.
+    /// that exits at once; what became of each, in order. The middle
+    /// processes run side by side and answer on one pipe, so no robot
+    /// waits for the one before it to be forked.
     fn start(
         &self,
         ids: &[u32],
