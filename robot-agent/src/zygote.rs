@@ -141,38 +141,7 @@ impl Zygote<'_> {
         }
         (out, None)
     }
-}
 
-/// Writes one line to the coordinator, at once.
-fn reply(line: &str) -> io::Result<()> {
-    let mut out = io::stdout().lock();
-    out.write_all(line.as_bytes())?;
-    out.flush()
-}
-
-/// The announcement line and the scenario's text after it, compiled.
-fn read_scenario(input: &mut impl BufRead) -> Result<Prepared, String> {
-    let mut line = String::new();
-    input
-        .read_line(&mut line)
-        .map_err(|e| format!("zygote: reading the announcement line: {e}"))?;
-    let Line::Announce(header) = wire::parse(line.trim_end()).map_err(|e| e.to_string())? else {
-        return Err(format!(
-            "zygote: expected the announcement line, got `{}`",
-            line.trim_end()
-        ));
-    };
-    let len = usize::try_from(header.len).map_err(|e| format!("zygote: scenario length: {e}"))?;
-    let mut text = vec![0u8; len];
-    input
-        .read_exact(&mut text)
-        .map_err(|e| format!("zygote: reading {len} bytes of scenario: {e}"))?;
-    let text = String::from_utf8(text).map_err(|e| format!("zygote: scenario: {e}"))?;
-    let announced = Announcement::from_header(&header, text).map_err(|e| e.to_string())?;
-    Prepared::from_announcement(announced).map_err(|e| e.to_string())
-}
-
-impl Zygote<'_> {
     /// Forks the processes of robots `ids`, each through a middle process
     /// that exits at once; what became of each, in order. The middle
     /// processes run side by side and answer on one pipe, so no robot
@@ -259,44 +228,7 @@ impl Zygote<'_> {
             libc::_exit(0);
         }
     }
-}
 
-/// A middle process's answer: its slot and its word, 8 bytes.
-fn answer_record(slot: u32, word: i32) -> [u8; 8] {
-    let mut r = [0; 8];
-    r[..4].copy_from_slice(&slot.to_ne_bytes());
-    r[4..].copy_from_slice(&word.to_ne_bytes());
-    r
-}
-
-/// Reads the answers of `count` middle processes from `fd` into `pids`
-/// (by slot), until all have answered or the pipe's writers are gone.
-fn read_answers(fd: libc::c_int, pids: &mut [Forked], count: usize) {
-    let mut bytes = Vec::with_capacity(8 * count);
-    let mut buf = [0u8; 4096];
-    while bytes.len() < 8 * count {
-        // SAFETY: a read into a live buffer of its length.
-        let n = unsafe { libc::read(fd, buf.as_mut_ptr().cast(), buf.len()) };
-        match n {
-            n if n > 0 => bytes.extend_from_slice(&buf[..n as usize]),
-            n if n < 0 && io::Error::last_os_error().kind() == io::ErrorKind::Interrupted => {}
-            _ => break,
-        }
-    }
-    for r in bytes.chunks_exact(8) {
-        let slot = u32::from_ne_bytes(r[..4].try_into().expect("4 bytes")) as usize;
-        let word = i32::from_ne_bytes(r[4..].try_into().expect("4 bytes"));
-        if let Some(p) = pids.get_mut(slot) {
-            *p = match word {
-                w if w > 0 => Forked::Started(w as u32),
-                w if w < 0 => Forked::Refused(io::Error::from_raw_os_error(-w)),
-                _ => Forked::Unknown,
-            };
-        }
-    }
-}
-
-impl Zygote<'_> {
     /// The robot process: once handed over by the `middle` process, with
     /// stdin and stdout on `/dev/null` and no descriptor of the zygote's,
     /// it runs robot `id`.
@@ -332,6 +264,70 @@ impl Zygote<'_> {
         args.zygote = false;
         let code = exit_code(&args, run_prepared(&args, hook, prepared.take()));
         std::process::exit(code)
+    }
+}
+
+/// Writes one line to the coordinator, at once.
+fn reply(line: &str) -> io::Result<()> {
+    let mut out = io::stdout().lock();
+    out.write_all(line.as_bytes())?;
+    out.flush()
+}
+
+/// The announcement line and the scenario's text after it, compiled.
+fn read_scenario(input: &mut impl BufRead) -> Result<Prepared, String> {
+    let mut line = String::new();
+    input
+        .read_line(&mut line)
+        .map_err(|e| format!("zygote: reading the announcement line: {e}"))?;
+    let Line::Announce(header) = wire::parse(line.trim_end()).map_err(|e| e.to_string())? else {
+        return Err(format!(
+            "zygote: expected the announcement line, got `{}`",
+            line.trim_end()
+        ));
+    };
+    let len = usize::try_from(header.len).map_err(|e| format!("zygote: scenario length: {e}"))?;
+    let mut text = vec![0u8; len];
+    input
+        .read_exact(&mut text)
+        .map_err(|e| format!("zygote: reading {len} bytes of scenario: {e}"))?;
+    let text = String::from_utf8(text).map_err(|e| format!("zygote: scenario: {e}"))?;
+    let announced = Announcement::from_header(&header, text).map_err(|e| e.to_string())?;
+    Prepared::from_announcement(announced).map_err(|e| e.to_string())
+}
+
+/// A middle process's answer: its slot and its word, 8 bytes.
+fn answer_record(slot: u32, word: i32) -> [u8; 8] {
+    let mut r = [0; 8];
+    r[..4].copy_from_slice(&slot.to_ne_bytes());
+    r[4..].copy_from_slice(&word.to_ne_bytes());
+    r
+}
+
+/// Reads the answers of `count` middle processes from `fd` into `pids`
+/// (by slot), until all have answered or the pipe's writers are gone.
+fn read_answers(fd: libc::c_int, pids: &mut [Forked], count: usize) {
+    let mut bytes = Vec::with_capacity(8 * count);
+    let mut buf = [0u8; 4096];
+    while bytes.len() < 8 * count {
+        // SAFETY: a read into a live buffer of its length.
+        let n = unsafe { libc::read(fd, buf.as_mut_ptr().cast(), buf.len()) };
+        match n {
+            n if n > 0 => bytes.extend_from_slice(&buf[..n as usize]),
+            n if n < 0 && io::Error::last_os_error().kind() == io::ErrorKind::Interrupted => {}
+            _ => break,
+        }
+    }
+    for r in bytes.chunks_exact(8) {
+        let slot = u32::from_ne_bytes(r[..4].try_into().expect("4 bytes")) as usize;
+        let word = i32::from_ne_bytes(r[4..].try_into().expect("4 bytes"));
+        if let Some(p) = pids.get_mut(slot) {
+            *p = match word {
+                w if w > 0 => Forked::Started(w as u32),
+                w if w < 0 => Forked::Refused(io::Error::from_raw_os_error(-w)),
+                _ => Forked::Unknown,
+            };
+        }
     }
 }
 

@@ -6,6 +6,7 @@ pub mod parent;
 mod robot;
 
 pub use coordinator::{Iceoryx2Coordinator, Leftovers};
+pub use robot::{clean_up_if_last, coordinator_alive, Iceoryx2Robot, RobotNode};
 
 /// A failure to take the run's lock ([`ipc_types::run_lock`]), as a transport error.
 fn lock_error(e: ipc_types::RunError) -> crate::TransportError {
@@ -14,4 +15,3 @@ fn lock_error(e: ipc_types::RunError) -> crate::TransportError {
         detail: e.to_string(),
     }
 }
-pub use robot::{clean_up_if_last, coordinator_alive, Iceoryx2Robot, RobotNode};
