@@ -132,9 +132,9 @@ impl From<TransportError> for AgentError {
             e @ TransportError::NoCoordinator { .. } => AgentError::NoCoordinator(e.to_string()),
             TransportError::Terminated => AgentError::Terminated,
             TransportError::Duplicate(id) => AgentError::Duplicate(id),
-            e @ (TransportError::Ipc { .. } | TransportError::InUse(_)) => {
-                AgentError::Ipc(e.to_string())
-            }
+            e @ (TransportError::Ipc { .. }
+            | TransportError::Run { .. }
+            | TransportError::InUse(_)) => AgentError::Ipc(e.to_string()),
         }
     }
 }

@@ -21,6 +21,16 @@ pub enum TransportError {
         /// The middleware's error.
         detail: String,
     },
+    /// The run's files refused an operation ([`ipc_types::RunError`]: a lock held
+    /// too long, a path of another user's, a system call that failed).
+    #[error("{what}: {source}")]
+    Run {
+        /// The operation.
+        what: &'static str,
+        /// Why, with the path and the fix.
+        #[source]
+        source: ipc_types::RunError,
+    },
     /// Another live coordinator runs this run id.
     #[error("run id {0} is in use by a live coordinator; choose another --run-id")]
     InUse(String),

@@ -10,8 +10,8 @@ pub use robot::{clean_up_if_last, coordinator_alive, Iceoryx2Robot, RobotNode};
 
 /// A failure to take the run's lock ([`ipc_types::run_lock`]), as a transport error.
 fn lock_error(e: ipc_types::RunError) -> crate::TransportError {
-    crate::TransportError::Ipc {
+    crate::TransportError::Run {
         what: "lock the run's files",
-        detail: e.to_string(),
+        source: e,
     }
 }
