@@ -313,7 +313,7 @@ fn check_fd_limit(cfg: &RunConfig) -> Result<(), Failure> {
     };
     let n = cfg.scenario.robots.count;
     let needed = per_robot * n as u64 + 256;
-    let fd_limit = raise_fd_limit();
+    let fd_limit = ipc_types::common::raise_fd_limit();
     tracing::debug!(fd_limit, needed, "file descriptor limit");
     if fd_limit > 0 && fd_limit < needed {
         return Err(invalid(format!(
@@ -601,27 +601,4 @@ fn tick_loop<L: CoordinatorLink>(
         reason,
         stall,
     })
-}
-
-/// Raises the soft limit on open files to the hard limit: each robot costs
-/// the coordinator a few descriptors, and iceoryx2's `notify()` silently
-/// skips listeners it cannot reach. The hard limit is the administrator's
-/// to set and is left alone. Returns the soft limit now in force (0 if it
-/// cannot be read).
-pub fn raise_fd_limit() -> u64 {
-    let mut r = libc::rlimit {
-        rlim_cur: 0,
-        rlim_max: 0,
-    };
-    // SAFETY: getrlimit/setrlimit with a valid pointer to a local struct.
-    unsafe {
-        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) != 0 {
-            return 0;
-        }
-        if r.rlim_cur < r.rlim_max {
-            r.rlim_cur = r.rlim_max;
-            let _ = libc::setrlimit(libc::RLIMIT_NOFILE, &r);
-        }
-    }
-    r.rlim_cur
 }

@@ -176,31 +176,6 @@ impl Drop for Children {
     }
 }
 
-/// Raises the soft `RLIMIT_NOFILE` to the hard limit; returns the new soft
-/// limit.
-pub fn raise_nofile() -> u64 {
-    let mut r = libc::rlimit {
-        rlim_cur: 0,
-        rlim_max: 0,
-    };
-    // SAFETY: getrlimit/setrlimit with a valid pointer to a local struct.
-    unsafe {
-        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) != 0 {
-            return 0;
-        }
-        if r.rlim_cur < r.rlim_max {
-            let want = libc::rlimit {
-                rlim_cur: r.rlim_max,
-                rlim_max: r.rlim_max,
-            };
-            if libc::setrlimit(libc::RLIMIT_NOFILE, &want) == 0 {
-                r = want;
-            }
-        }
-    }
-    r.rlim_cur
-}
-
 /// Runs one variant with `cfg` and reports its figures.
 pub fn run(variant: Variant, cfg: &Config) -> io::Result<Report> {
     if cfg.robots == 0 || cfg.ticks == 0 || cfg.window == 0 {
@@ -209,7 +184,7 @@ pub fn run(variant: Variant, cfg: &Config) -> io::Result<Report> {
             "robots, ticks and window must be positive",
         ));
     }
-    raise_nofile();
+    ipc_types::common::raise_fd_limit();
     // SAFETY: ignoring SIGPIPE so a dead child shows up as EPIPE, not a kill.
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_IGN);
@@ -440,43 +415,14 @@ impl Drop for Mapping {
     }
 }
 
+/// `FUTEX_WAIT` on a shared word: the same system call as the runtime's
+/// ([`ipc_types::wake::futex_wait`]); an interrupted or timed-out wait is
+/// seen by the caller's next look at the word.
 pub(crate) fn futex_wait(word: &AtomicU32, expected: u32, timeout: Option<Duration>) {
-    let ts = timeout.map(|d| libc::timespec {
-        tv_sec: d.as_secs() as libc::time_t,
-        tv_nsec: d.subsec_nanos() as libc::c_long,
-    });
-    let tsp = ts
-        .as_ref()
-        .map_or(std::ptr::null(), |t| t as *const libc::timespec);
-    // SAFETY: FUTEX_WAIT (shared, not private: the word is in a MAP_SHARED
-    // mapping used by several processes) on a valid aligned u32.
-    unsafe {
-        libc::syscall(
-            libc::SYS_futex,
-            word.as_ptr(),
-            libc::FUTEX_WAIT,
-            expected,
-            tsp,
-            std::ptr::null::<u32>(),
-            0,
-        );
-    }
+    let _ = ipc_types::wake::futex_wait(word, expected, timeout);
 }
 
-pub(crate) fn futex_wake(word: &AtomicU32, count: i32) -> i64 {
-    // SAFETY: FUTEX_WAKE on a valid aligned u32.
-    unsafe {
-        libc::syscall(
-            libc::SYS_futex,
-            word.as_ptr(),
-            libc::FUTEX_WAKE,
-            count,
-            std::ptr::null::<libc::timespec>(),
-            std::ptr::null::<u32>(),
-            0,
-        ) as i64
-    }
-}
+pub(crate) use ipc_types::wake::futex_wake;
 
 /// The parent's wait until the done counter reaches `n`, at most
 /// `timeout`; the error names the variant and how many answered.

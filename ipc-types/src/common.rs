@@ -1,5 +1,6 @@
 //! Helpers both binaries use, written once: argument parsing of times,
-//! the clap-error exit code, logging set-up, process liveness and hex.
+//! the clap-error exit code, logging set-up, process liveness, hex and
+//! the open-files limit.
 
 use std::io::IsTerminal;
 
@@ -91,6 +92,59 @@ pub fn from_hex<const N: usize>(text: &str) -> Option<[u8; N]> {
     Some(out)
 }
 
+/// Raises the soft limit on open files to the hard limit and returns the
+/// soft limit now in force (0 if it cannot be read). Each robot costs the
+/// coordinator a few descriptors (iceoryx2's `notify()` silently skips
+/// listeners it cannot reach), and the step floor holds one pipe per
+/// child; the hard limit is the administrator's to set and is left alone.
+pub fn raise_fd_limit() -> u64 {
+    let mut r = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit/setrlimit with valid pointers to local structs.
+    unsafe {
+        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) != 0 {
+            return 0;
+        }
+        if r.rlim_cur < r.rlim_max {
+            let want = libc::rlimit {
+                rlim_cur: r.rlim_max,
+                rlim_max: r.rlim_max,
+            };
+            if libc::setrlimit(libc::RLIMIT_NOFILE, &want) == 0 {
+                r = want;
+            }
+        }
+    }
+    r.rlim_cur
+}
+
+/// The transports both binaries speak (`--transport`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum TransportKind {
+    /// iceoryx2 shared memory: every process on one host (the default).
+    #[default]
+    Iceoryx2,
+    /// Zenoh over TCP: robots on hosts of their own.
+    Zenoh,
+}
+
+/// `text` with every control character but newline and tab escaped
+/// (`\u{1b}`): a file or run name can carry escape sequences, which a
+/// terminal would otherwise act on.
+pub fn escape_controls(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        if c.is_control() && c != '\n' && c != '\t' {
+            out.extend(c.escape_unicode());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -118,29 +172,17 @@ mod tests {
             assert_eq!(from_hex::<3>(bad), None, "{bad}");
         }
     }
-}
 
-/// The transports both binaries speak (`--transport`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum TransportKind {
-    /// iceoryx2 shared memory: every process on one host (the default).
-    #[default]
-    Iceoryx2,
-    /// Zenoh over TCP: robots on hosts of their own.
-    Zenoh,
-}
-
-/// `text` with every control character but newline and tab escaped
-/// (`\u{1b}`): a file or run name can carry escape sequences, which a
-/// terminal would otherwise act on.
-pub fn escape_controls(text: &str) -> String {
-    let mut out = String::with_capacity(text.len());
-    for c in text.chars() {
-        if c.is_control() && c != '\n' && c != '\t' {
-            out.extend(c.escape_unicode());
-        } else {
-            out.push(c);
-        }
+    #[test]
+    fn the_open_files_limit_is_raised_to_the_hard_limit() {
+        let now = raise_fd_limit();
+        let mut r = libc::rlimit {
+            rlim_cur: 0,
+            rlim_max: 0,
+        };
+        // SAFETY: getrlimit with a valid pointer to a local struct.
+        assert_eq!(unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) }, 0);
+        assert_eq!(now, r.rlim_cur);
+        assert_eq!(r.rlim_cur, r.rlim_max);
     }
-    out
 }

@@ -529,8 +529,9 @@ fn map(fd: libc::c_int, len: usize, path: &std::path::Path) -> Result<*mut u8, W
     Ok(p.cast())
 }
 
-/// `FUTEX_WAIT` (shared: the word is in a file mapping) with a timeout.
-fn futex_wait(word: &AtomicU32, expected: u32, timeout: Option<Duration>) -> io::Result<()> {
+/// `FUTEX_WAIT` (shared: the word is in a file mapping) with a timeout:
+/// sleeps while `word` holds `expected`. The step floor makes the same call.
+pub fn futex_wait(word: &AtomicU32, expected: u32, timeout: Option<Duration>) -> io::Result<()> {
     let ts = timeout.map(|t| libc::timespec {
         tv_sec: t.as_secs().min(i64::MAX as u64) as libc::time_t,
         tv_nsec: t.subsec_nanos() as libc::c_long,
@@ -555,8 +556,9 @@ fn futex_wait(word: &AtomicU32, expected: u32, timeout: Option<Duration>) -> io:
     }
 }
 
-/// `FUTEX_WAKE` of up to `count` waiters; returns how many were woken.
-fn futex_wake(word: &AtomicU32, count: i32) -> i64 {
+/// `FUTEX_WAKE` of up to `count` waiters of a shared word; returns how many
+/// were woken (negative on an error).
+pub fn futex_wake(word: &AtomicU32, count: i32) -> i64 {
     // SAFETY: word points into a live shared mapping.
     unsafe { libc::syscall(libc::SYS_futex, word.as_ptr(), libc::FUTEX_WAKE, count) }
 }
