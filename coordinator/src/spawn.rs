@@ -196,7 +196,7 @@ extern "C" fn child_main(arg: *mut libc::c_void) -> libc::c_int {
     // (its descriptor table once unshared, its signal dispositions and
     // mask) with arguments prepared by the parent.
     unsafe {
-        if private_descriptors().is_err() || stdio_to_null().is_err() {
+        if private_descriptors().is_err() || !ipc_types::common::stdio_to_null() {
             return child_failed(ctx);
         }
         default_signals();
@@ -226,30 +226,6 @@ unsafe fn private_descriptors() -> Result<(), ()> {
             libc::CLOSE_RANGE_UNSHARE,
         );
         if r == 0 || libc::unshare(libc::CLONE_FILES) == 0 {
-            Ok(())
-        } else {
-            Err(())
-        }
-    }
-}
-
-/// stdin and stdout on `/dev/null` (the table is private now).
-///
-/// # Safety
-/// Only for the child between `clone` and `execve`.
-unsafe fn stdio_to_null() -> Result<(), ()> {
-    // SAFETY: system calls on the calling process's own state; only
-    // `child_main` calls this, where that state is the child's.
-    unsafe {
-        let fd = libc::open(c"/dev/null".as_ptr(), libc::O_RDWR);
-        if fd < 0 {
-            return Err(());
-        }
-        let ok = libc::dup2(fd, 0) == 0 && libc::dup2(fd, 1) == 1;
-        if fd > 2 {
-            libc::close(fd);
-        }
-        if ok {
             Ok(())
         } else {
             Err(())

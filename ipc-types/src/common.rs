@@ -145,6 +145,25 @@ pub fn escape_controls(text: &str) -> String {
     out
 }
 
+/// Puts stdin and stdout on `/dev/null`, as every robot starts (its output
+/// is its logs on stderr, which stay the parent's). Only system calls, no
+/// allocation: safe in a child between `fork` or `clone` and `execve`.
+/// `false` if `/dev/null` cannot be opened or duplicated.
+pub fn stdio_to_null() -> bool {
+    // SAFETY: open, dup2 and close on this process's own descriptors.
+    unsafe {
+        let fd = libc::open(c"/dev/null".as_ptr(), libc::O_RDWR);
+        if fd < 0 {
+            return false;
+        }
+        let ok = libc::dup2(fd, 0) == 0 && libc::dup2(fd, 1) == 1;
+        if fd > 2 {
+            libc::close(fd);
+        }
+        ok
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -239,7 +239,7 @@ impl Zygote<'_> {
         id: u32,
         middle: libc::pid_t,
     ) -> ! {
-        // SAFETY: getppid, sched_yield, open, dup2 and close_range on this
+        // SAFETY: getppid, sched_yield, _exit and close_range on this
         // process's own state.
         unsafe {
             // The middle process exits right after the fork: wait for it, so
@@ -248,8 +248,7 @@ impl Zygote<'_> {
             while libc::getppid() == middle {
                 libc::sched_yield();
             }
-            let null = libc::open(c"/dev/null".as_ptr(), libc::O_RDWR);
-            if null < 0 || libc::dup2(null, 0) != 0 || libc::dup2(null, 1) != 1 {
+            if !ipc_types::common::stdio_to_null() {
                 libc::_exit(exit::IPC);
             }
             if libc::syscall(libc::SYS_close_range, 3u32, u32::MAX, 0u32) != 0 {
