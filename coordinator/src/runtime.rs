@@ -313,14 +313,30 @@ fn check_fd_limit(cfg: &RunConfig) -> Result<(), Failure> {
     };
     let n = cfg.scenario.robots.count;
     let needed = per_robot * n as u64 + 256;
-    let fd_limit = ipc_types::common::raise_fd_limit();
-    tracing::debug!(fd_limit, needed, "file descriptor limit");
-    if fd_limit > 0 && fd_limit < needed {
-        return Err(invalid(format!(
-            "robots.count = {n} needs about {needed} open files in the coordinator, but its limit is {fd_limit}: raise the hard limit (ulimit -Hn, LimitNOFILE) or run fewer robots"
-        )));
+    let Some(limit) = ipc_types::common::raise_fd_limit() else {
+        return Ok(());
+    };
+    tracing::debug!(
+        soft = limit.soft,
+        hard = limit.hard,
+        needed,
+        "file descriptor limit"
+    );
+    if limit.soft >= needed {
+        return Ok(());
     }
-    Ok(())
+    let fix = if limit.hard < needed {
+        "raise the hard limit (ulimit -Hn, LimitNOFILE)".to_string()
+    } else {
+        format!(
+            "the kernel refused to raise it to the hard limit {} (see sysctl fs.nr_open)",
+            limit.hard
+        )
+    };
+    Err(invalid(format!(
+        "robots.count = {n} needs about {needed} open files in the coordinator, but its limit is {}: {fix}, or run fewer robots",
+        limit.soft
+    )))
 }
 
 /// Opens the iceoryx2 transport of `cfg`'s run, after cleaning what a

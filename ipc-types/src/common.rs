@@ -1,6 +1,7 @@
 //! Helpers both binaries use, written once: argument parsing of times,
-//! the clap-error exit code, logging set-up, process liveness, hex and
-//! the open-files limit.
+//! the clap-error exit code, logging set-up, process liveness, hex, the
+//! open-files limit, stdio on `/dev/null` for a new robot, the transport
+//! kinds and control characters escaped for a terminal.
 
 use std::io::IsTerminal;
 
@@ -92,12 +93,22 @@ pub fn from_hex<const N: usize>(text: &str) -> Option<[u8; N]> {
     Some(out)
 }
 
+/// The limits on open files of this process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FdLimit {
+    /// The soft limit, the one in force.
+    pub soft: u64,
+    /// The hard limit, the most the soft one may be raised to.
+    pub hard: u64,
+}
+
 /// Raises the soft limit on open files to the hard limit and returns the
-/// soft limit now in force (0 if it cannot be read). Each robot costs the
-/// coordinator a few descriptors (iceoryx2's `notify()` silently skips
-/// listeners it cannot reach), and the step floor holds one pipe per
-/// child; the hard limit is the administrator's to set and is left alone.
-pub fn raise_fd_limit() -> u64 {
+/// limits now in force (`None` if they cannot be read). Each robot costs
+/// the coordinator a few descriptors (iceoryx2's `notify()` silently skips
+/// listeners it cannot reach), and the step floor's pipe variant holds a
+/// pipe per child; the hard limit is the administrator's to set and is
+/// left alone.
+pub fn raise_fd_limit() -> Option<FdLimit> {
     let mut r = libc::rlimit {
         rlim_cur: 0,
         rlim_max: 0,
@@ -105,7 +116,7 @@ pub fn raise_fd_limit() -> u64 {
     // SAFETY: getrlimit/setrlimit with valid pointers to local structs.
     unsafe {
         if libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) != 0 {
-            return 0;
+            return None;
         }
         if r.rlim_cur < r.rlim_max {
             let want = libc::rlimit {
@@ -117,7 +128,10 @@ pub fn raise_fd_limit() -> u64 {
             }
         }
     }
-    r.rlim_cur
+    Some(FdLimit {
+        soft: r.rlim_cur,
+        hard: r.rlim_max,
+    })
 }
 
 /// The transports both binaries speak (`--transport`).
@@ -194,14 +208,23 @@ mod tests {
 
     #[test]
     fn the_open_files_limit_is_raised_to_the_hard_limit() {
-        let now = raise_fd_limit();
+        let now = raise_fd_limit().expect("the limits are readable");
         let mut r = libc::rlimit {
             rlim_cur: 0,
             rlim_max: 0,
         };
         // SAFETY: getrlimit with a valid pointer to a local struct.
         assert_eq!(unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) }, 0);
-        assert_eq!(now, r.rlim_cur);
-        assert_eq!(r.rlim_cur, r.rlim_max);
+        assert_eq!((now.soft, now.hard), (r.rlim_cur, r.rlim_max));
+        if now.soft < now.hard {
+            // Only where the kernel refuses the raise (fs.nr_open below
+            // the hard limit, a sandbox): then asking again fails too.
+            let want = libc::rlimit {
+                rlim_cur: r.rlim_max,
+                rlim_max: r.rlim_max,
+            };
+            // SAFETY: setrlimit with a valid pointer to a local struct.
+            assert_ne!(unsafe { libc::setrlimit(libc::RLIMIT_NOFILE, &want) }, 0);
+        }
     }
 }

@@ -529,8 +529,12 @@ fn map(fd: libc::c_int, len: usize, path: &std::path::Path) -> Result<*mut u8, W
     Ok(p.cast())
 }
 
-/// `FUTEX_WAIT` (shared: the word is in a file mapping) with a timeout:
-/// sleeps while `word` holds `expected`. The step floor makes the same call.
+/// `FUTEX_WAIT` (shared: the word is in a mapping shared between
+/// processes) with a timeout: sleeps while `word` holds `expected`. An
+/// error (`EAGAIN`: the word had changed, `ETIMEDOUT`, `EINTR`) is normal;
+/// the caller reads the word again either way. The step floor makes the
+/// same call.
+#[inline]
 pub fn futex_wait(word: &AtomicU32, expected: u32, timeout: Option<Duration>) -> io::Result<()> {
     let ts = timeout.map(|t| libc::timespec {
         tv_sec: t.as_secs().min(i64::MAX as u64) as libc::time_t,
@@ -558,6 +562,7 @@ pub fn futex_wait(word: &AtomicU32, expected: u32, timeout: Option<Duration>) ->
 
 /// `FUTEX_WAKE` of up to `count` waiters of a shared word; returns how many
 /// were woken (negative on an error).
+#[inline]
 pub fn futex_wake(word: &AtomicU32, count: i32) -> i64 {
     // SAFETY: word points into a live shared mapping.
     unsafe { libc::syscall(libc::SYS_futex, word.as_ptr(), libc::FUTEX_WAKE, count) }

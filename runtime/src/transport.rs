@@ -21,14 +21,14 @@ pub enum TransportError {
         /// The middleware's error.
         detail: String,
     },
-    /// The run's files refused an operation ([`ipc_types::RunError`]: a lock held
-    /// too long, a path of another user's, a system call that failed).
+    /// The run's files refused an operation ([`ipc_types::RunError`]: a run
+    /// id too long for this user's paths, a lock held too long, a path of
+    /// another user's, a system call that failed).
     #[error("{what}: {source}")]
     Run {
         /// The operation.
         what: &'static str,
-        /// Why, with the path and the fix.
-        #[source]
+        /// Why, with the path and the fix (the error's source).
         source: ipc_types::RunError,
     },
     /// Another live coordinator runs this run id.

@@ -76,9 +76,9 @@ fn invalid_scenario_names_the_field() {
 
 #[test]
 fn too_many_robots_for_the_descriptor_limit_is_refused_up_front() {
-    // 64 robots need about 6 descriptors each in the coordinator: under a
-    // limit of 200 the run is refused before any robot starts, naming the
-    // field and the fix.
+    // 64 robots need 3 descriptors each in the coordinator, beside its own
+    // 256: under a hard limit of 200 the run is refused before any robot
+    // starts, naming the field and the fix.
     let out = temp_dir("fdlimit");
     let r = run(
         Command::new("sh")

@@ -31,7 +31,7 @@ use ipc_types::{
 };
 use std::time::{Duration, Instant};
 
-use super::lock_error;
+use super::run_error;
 
 use TransportError as E;
 
@@ -279,7 +279,7 @@ impl Iceoryx2Coordinator {
     /// nothing is alive.
     pub fn prepare(run: &RunId) -> Result<Leftovers, E> {
         // No node of the run is halfway created while this looks and removes.
-        let cleanup = RunCleanup::begin(run).map_err(lock_error)?;
+        let cleanup = RunCleanup::begin(run).map_err(run_error("lock the run's files"))?;
         let alive = live_nodes(run);
         if alive.iter().any(|n| n == "coordinator") {
             return Err(E::InUse(run.to_string()));
@@ -311,14 +311,11 @@ impl Iceoryx2Coordinator {
     ) -> Result<Iceoryx2Coordinator, E> {
         // Slack for robots that rejoin while their dead incarnation is not yet cleaned up.
         let nodes = 2 * capacity + 4;
-        let creation = NodeCreation::begin(run).map_err(lock_error)?;
+        let creation = NodeCreation::begin(run).map_err(run_error("lock the run's files"))?;
         // The report subscriber holds a sample of every robot process it
         // knows (current and fresh): each may die while it is held.
         let node = node_builder_keeping(run, nodes)
-            .map_err(|e| E::Ipc {
-                what: "prepare the run's files",
-                detail: e.to_string(),
-            })?
+            .map_err(run_error("prepare the run's files"))?
             .name(&NodeName::new("coordinator").map_err(E::ipc("node name"))?)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()

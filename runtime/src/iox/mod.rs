@@ -8,10 +8,8 @@ mod robot;
 pub use coordinator::{Iceoryx2Coordinator, Leftovers};
 pub use robot::{clean_up_if_last, coordinator_alive, Iceoryx2Robot, RobotNode};
 
-/// A failure to take the run's lock ([`ipc_types::run_lock`]), as a transport error.
-fn lock_error(e: ipc_types::RunError) -> crate::TransportError {
-    crate::TransportError::Run {
-        what: "lock the run's files",
-        source: e,
-    }
+/// A failure of operation `what` on the run's files (its lock,
+/// [`ipc_types::run_lock`], or its directories), as a transport error.
+fn run_error(what: &'static str) -> impl FnOnce(ipc_types::RunError) -> crate::TransportError {
+    move |source| crate::TransportError::Run { what, source }
 }

@@ -2,8 +2,8 @@
 //! announcement, then the snapshot subscriber, the wake-up and the report
 //! sample.
 
-use super::lock_error;
 use super::parent;
+use super::run_error;
 use crate::codec::WireSnapshot;
 use crate::transport::{Announcement, RobotLink, TickWait, TransportError};
 use iceoryx2::node::NodeView;
@@ -62,12 +62,9 @@ impl RobotNode {
     /// process holds.
     pub fn create(run: &RunId, id: u32) -> Result<RobotNode, E> {
         // A coordinator starting meanwhile keeps its hands off this node's files.
-        let creation = NodeCreation::begin(run).map_err(lock_error)?;
+        let creation = NodeCreation::begin(run).map_err(run_error("lock the run's files"))?;
         let node = node_builder_keeping(run, ROBOT_EXPIRED_CONNECTIONS)
-            .map_err(|e| E::Ipc {
-                what: "prepare the run's files",
-                detail: e.to_string(),
-            })?
+            .map_err(run_error("prepare the run's files"))?
             .name(&NodeName::new(&format!("robot-{id}")).map_err(E::ipc("node name"))?)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
