@@ -162,10 +162,14 @@ wait_coordinator "$coord"
 # A robot cut off from the coordinator brakes and stops on its own once
 # the Zenoh lease runs out.
 exits="{"
+codes=""
 for ((i = 0; i < count; i++)); do
   reap "${robot[$i]}"; rc=$?
   exits+="\"$i\": {\"exit\": $rc},"
+  codes+=" $rc"
 done
 exits="${exits%,}}"
 printf '%s\n' "$exits" > "$out/robot_exits.json"
+# The coordinator's own summary is in its log; say where everything went.
+echo "launch_hosts.sh: run $run_id, $count robots on $hosts hosts ($isolation): coordinator exit $code, robots' exits${codes}; outputs in $out/run, logs in $out/coordinator.log and $out/robot-ID.log" >&2
 exit "$code"

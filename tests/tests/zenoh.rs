@@ -345,6 +345,11 @@ fn launch_hosts_on_loopback_matches_the_reference() {
     );
     ran.expect_code(0);
     assert!(ran.stderr.contains("loopback"), "{ran}");
+    assert!(
+        ran.stderr
+            .contains("coordinator exit 0, robots' exits 0 0 0 0 0; outputs in"),
+        "{ran}"
+    );
     let p = pids_json(&out);
     assert_eq!(p["isolation"], "loopback");
     assert_eq!(p["hosts"]["host2"]["robots"], serde_json::json!([2]));
