@@ -60,7 +60,11 @@
 # --deadline-ms is passed to `coordinator run` (its per-tick report deadline;
 # default: the coordinator's own).
 #
-# Prints a table and writes the rows as JSON to --out (default
+# Prints a table, then a `targets` line: for the N it ran of 256, 1024 and
+# 2048, whether the /step median is at least 0.85, and for N = 1024 and
+# 4096, whether the sampled run and every repeat started within 2 s and
+# 10 s (printed only: the exit code says whether the rows are ok, not
+# whether the machine met the targets). It writes the rows as JSON to --out (default
 # out/stress/stress.json; a list of rows, each with a `machine` object: CPU
 # model, nproc, physical cores, kernel, memory, load average at the start);
 # per-N outputs go to --work (default: next to it). Then draws ticks/s
@@ -844,6 +848,26 @@ print(f"machine: {m['cpu_model']}, nproc {m['nproc']} ({m['physical_cores']} phy
       f"{fmt(m['mem_total_kib'] and m['mem_total_kib'] / 1048576, '.1f')} GiB"
       f" (in every row's `machine`)")
 print(f"robots and step floor: the {profile} profile (target/{profile}/; each row's `robot_profile`)")
+# The targets this benchmark is held to (docs/performance.md): the runtime
+# at least this fraction of the step floor, and start-ups within these
+# times in the sampled run and in every repeat.
+RATIO_TARGET = {256: 0.85, 1024: 0.85, 2048: 0.85}
+STARTUP_TARGET_S = {1024: 2.0, 4096: 10.0}
+by_n = {r["robots"]: r for r in rows}
+verdicts = []
+for n, want in RATIO_TARGET.items():
+    got = by_n[n]["ratio_to_floor"]["futex_step"] if n in by_n else None
+    if n in by_n:
+        verdicts.append(f"/step >= {want} at N = {n}: " +
+                        ("not measured" if got is None else f"{got:.2f}, " + ("met" if got >= want else "NOT met")))
+for n, want in STARTUP_TARGET_S.items():
+    if n in by_n:
+        r = by_n[n]
+        seen = [v for v in [r["startup_s"]] + list(r["startup_s_range"] or []) if v is not None]
+        verdicts.append(f"start-up within {want:g} s at N = {n}: " +
+                        ("not measured" if not seen else f"at most {max(seen):.2f} s, " + ("met" if max(seen) <= want else "NOT met")))
+if verdicts:
+    print("targets: " + "; ".join(verdicts))
 zrows = [r for r in rows if r.get("zenoh")]
 if zrows:
     print(f"\n{'N':>5} {'iox t/s':>9} {'iox p50':>8} {'iox p99':>8} {'zenoh t/s':>9} {'zn p50':>8} {'zn p99':>8} "
