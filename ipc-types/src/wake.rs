@@ -58,6 +58,14 @@
 //!    that lies still gets caught and one that stays silent still misses
 //!    its deadline.
 //!
+//! Hellos and byes still travel as iceoryx2 events on `fpf/done`. A robot
+//! that sent one then calls [`WakePage::control_sent`], and the
+//! coordinator drains its listener only when [`WakePage::controls`] moved:
+//! a drain visits every event id of the service (one atomic swap per robot
+//! slot, about 0.1 ms at N = 2048), which every pass of a tick's
+//! collection paid before. The count goes up after the notification, so a
+//! drain that follows a count it saw always finds that robot's event.
+//!
 //! A robot late from an earlier tick can bump the counter early; the
 //! coordinator then finds fewer fresh slots than expected and waits again,
 //! so this costs a spurious wake-up, never a wrong answer. A robot that dies
@@ -72,7 +80,7 @@ use std::sync::atomic::{AtomicPtr, AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 
 /// The first 8 bytes of a wake page: `FPFWAKE` and the layout version.
-pub const WAKE_MAGIC: u64 = u64::from_le_bytes(*b"FPFWAKE2");
+pub const WAKE_MAGIC: u64 = u64::from_le_bytes(*b"FPFWAKE3");
 
 /// How the coordinator wakes the robots for a tick (announced in
 /// [`crate::AnnounceHeader::wake`]).
@@ -123,6 +131,9 @@ struct Header {
     /// The snapshot's write generation: odd while the coordinator rewrites
     /// the snapshot in place, even once it is whole (a sequence lock).
     snap: Line,
+    /// Hellos and byes notified on `fpf/done` so far, counted after each
+    /// notification.
+    controls: Line,
 }
 
 /// Why a wake page could not be created or opened.
@@ -421,6 +432,18 @@ impl WakePage {
             let _ = futex_wait(w, seen, Some(timeout));
         }
         w.load(Ordering::Acquire)
+    }
+
+    /// Robot: a hello or a bye has been notified as an iceoryx2 event (call
+    /// it after the notification).
+    pub fn control_sent(&self) {
+        self.header().controls.0.fetch_add(1, Ordering::Release);
+    }
+
+    /// Coordinator: how many hellos and byes robots have notified; the
+    /// `fpf/done` listener has something to drain only when this moved.
+    pub fn controls(&self) -> u32 {
+        self.header().controls.0.load(Ordering::Acquire)
     }
 
     /// How many reports robot slot `id` has announced on this page.
@@ -741,6 +764,20 @@ mod tests {
         for h in robots {
             h.join().expect("robot thread");
         }
+    }
+
+    #[test]
+    fn hellos_and_byes_are_counted_for_the_coordinator() {
+        let r = run("h");
+        let coord = WakePage::create(&r, 2).expect("create");
+        let robot = WakePage::open(&r).expect("open");
+        assert_eq!(coord.controls(), 0);
+        robot.control_sent();
+        robot.control_sent();
+        assert_eq!(coord.controls(), 2);
+        // Step reports are not controls.
+        robot.report_done(1);
+        assert_eq!(coord.controls(), 2);
     }
 
     #[test]

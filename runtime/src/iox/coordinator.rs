@@ -212,6 +212,8 @@ pub struct Iceoryx2Coordinator {
     wake: Option<WakePage>,
     /// The page's report count last read this tick.
     done_seen: u32,
+    /// The page's count of hellos and byes when `done` was last drained.
+    controls_seen: u32,
     /// Per robot slot: the page's report count last read.
     reports_seen: Vec<u64>,
     /// The one snapshot sample rewritten every tick (`WakeMode::Futex`),
@@ -338,6 +340,7 @@ impl Iceoryx2Coordinator {
             announce,
             wake: wake_page,
             done_seen: 0,
+            controls_seen: 0,
             reports_seen: vec![0; capacity],
             in_place: None,
             _node: node,
@@ -347,19 +350,26 @@ impl Iceoryx2Coordinator {
     /// Pushes the ids whose report count moved on the futex page, and
     /// those of any events (hellos, and every report with events).
     fn collect(&mut self, pending: &[bool], ids: &mut Vec<usize>) {
-        if let Some(w) = &self.wake {
-            self.done_seen = w.done();
-            for (id, p) in pending.iter().enumerate() {
-                if *p {
-                    let sent = w.reports_sent(id);
-                    if sent != self.reports_seen[id] {
-                        self.reports_seen[id] = sent;
-                        ids.push(id);
-                    }
+        let Some(w) = &self.wake else {
+            self.done_events(None, ids);
+            return;
+        };
+        self.done_seen = w.done();
+        for (id, p) in pending.iter().enumerate() {
+            if *p {
+                let sent = w.reports_sent(id);
+                if sent != self.reports_seen[id] {
+                    self.reports_seen[id] = sent;
+                    ids.push(id);
                 }
             }
         }
-        self.done_events(None, ids);
+        // Only hellos and byes are events here (`ipc_types::wake`).
+        let controls = w.controls();
+        if controls != self.controls_seen {
+            self.controls_seen = controls;
+            self.done_events(None, ids);
+        }
     }
 
     /// Pushes the ids of the done events that came (waiting up to

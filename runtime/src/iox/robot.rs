@@ -420,7 +420,11 @@ impl RobotLink for Iceoryx2Robot {
             // Step reports are counted on the futex page; hellos and byes
             // (rare, outside the tick's collection) stay iceoryx2 events.
             (TickSource::Futex(w), Some(ReportKind::Step)) => w.report_done(id as usize),
-            _ => notify_done(&self.done, id)?,
+            (TickSource::Futex(w), _) => {
+                notify_done(&self.done, id)?;
+                w.control_sent();
+            }
+            (TickSource::Events(_), _) => notify_done(&self.done, id)?,
         }
         Ok(())
     }
