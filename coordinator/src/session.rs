@@ -356,6 +356,11 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
             ids.clear();
             self.link()
                 .wait_control(Duration::from_millis(10), &mut ids);
+            // The wait drained every robot's signal: another robot's hello
+            // is noted here, or it would never be read.
+            for &other in ids.iter().filter(|&&o| o != id) {
+                self.note_new_hellos(other);
+            }
             while let Some(r) = self.link().take_report(id) {
                 if self.admission.is_hello(&r, id) {
                     return Ok((r.incarnation, r.pid));
@@ -579,6 +584,17 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
         }
         self.ids = ids;
         settled
+    }
+
+    /// Notes a hello of a new process of robot `id` among its unread
+    /// reports, read between ticks (where nothing else of it counts).
+    fn note_new_hellos(&mut self, id: usize) {
+        while let Some(r) = self.link().take_report(id) {
+            let known = self.members.incarnation.get(id) == Some(&r.incarnation);
+            if self.admission.is_hello(&r, id) && !known {
+                self.note_joiner(id, r.incarnation, r.pid);
+            }
+        }
     }
 
     fn note_joiner(&mut self, id: usize, incarnation: u64, pid: u32) {

@@ -560,6 +560,10 @@ impl CoordinatorLink for Iceoryx2Coordinator {
     }
 
     fn wait_control(&mut self, timeout: Duration, ids: &mut Vec<usize>) {
+        // Read before the drain: a hello counted after it is drained again.
+        if let Some(w) = &self.wake {
+            self.controls_seen = w.controls();
+        }
         self.done_events(Some(timeout), ids);
     }
 

@@ -421,8 +421,12 @@ impl RobotLink for Iceoryx2Robot {
             // (rare, outside the tick's collection) stay iceoryx2 events.
             (TickSource::Futex(w), Some(ReportKind::Step)) => w.report_done(id as usize),
             (TickSource::Futex(w), _) => {
-                notify_done(&self.done, id)?;
+                // Counted even if the notification failed half-way (its
+                // event may be set): the coordinator's next drain costs
+                // one look.
+                let sent = notify_done(&self.done, id);
                 w.control_sent();
+                sent?;
             }
             (TickSource::Events(_), _) => notify_done(&self.done, id)?,
         }
