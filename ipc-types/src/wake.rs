@@ -61,10 +61,11 @@
 //! Hellos and byes still travel as iceoryx2 events on `fpf/done`. A robot
 //! that sent one then calls [`WakePage::control_sent`], and the
 //! coordinator drains its listener only when [`WakePage::controls`] moved:
-//! a drain visits every event id of the service (one atomic swap per robot
-//! slot, 0.08-0.35 ms at N = 2048 in two profiles), which every pass of a
-//! tick's collection paid before. The count goes up after the notification, so a
-//! drain that follows a count it saw always finds that robot's event.
+//! a drain visits every event id of the service (one atomic swap per
+//! robot slot, 0.08-0.35 ms at N = 2048 in two profiles), which every pass
+//! of a tick's collection paid before. The count goes up after the
+//! notification, so a drain that follows a count it saw always finds that
+//! robot's event.
 //!
 //! A robot late from an earlier tick can bump the counter early; the
 //! coordinator then finds fewer fresh slots than expected and waits again,

@@ -365,9 +365,7 @@ impl Iceoryx2Coordinator {
             }
         }
         // Only hellos and byes are events here (`ipc_types::wake`).
-        let controls = w.controls();
-        if controls != self.controls_seen {
-            self.controls_seen = controls;
+        if w.controls() != self.controls_seen {
             self.done_events(None, ids);
         }
     }
@@ -376,6 +374,11 @@ impl Iceoryx2Coordinator {
     /// `timeout` for the first, if given): any of them may stand for a new
     /// process's first report sample.
     fn done_events(&mut self, timeout: Option<Duration>, ids: &mut Vec<usize>) {
+        // The page's count of them, read before the drain: one counted
+        // after it is drained again.
+        if let Some(w) = &self.wake {
+            self.controls_seen = w.controls();
+        }
         let before = ids.len();
         let push = |e: EventActivation| ids.push(e.id.as_value());
         let _ = match timeout {
@@ -560,10 +563,6 @@ impl CoordinatorLink for Iceoryx2Coordinator {
     }
 
     fn wait_control(&mut self, timeout: Duration, ids: &mut Vec<usize>) {
-        // Read before the drain: a hello counted after it is drained again.
-        if let Some(w) = &self.wake {
-            self.controls_seen = w.controls();
-        }
         self.done_events(Some(timeout), ids);
     }
 
