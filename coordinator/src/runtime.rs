@@ -453,6 +453,7 @@ fn run_over<L: CoordinatorLink>(
         .finish(end.reason.as_str(), wall)
         .map_err(|e| Failure::new(exit::OUTPUT, e))?;
     metrics.route = planner.metrics();
+    metrics.shape = Some(planner.shape_metrics().clone());
     metrics.stall = end.stall;
     let latency = Latency::of(&mut figures.latencies.clone());
     let runtime = runtime_metrics(cfg, &figures, codes, &metrics, latency);
@@ -559,14 +560,15 @@ fn tick_loop<L: CoordinatorLink>(
     let mut checkpoint_latency = CheckpointLatency::default();
     let reason = loop {
         s.admit(tick)?;
-        let snap = s.snapshot(va);
+        let plain = s.snapshot(va);
+        let snap = planner.shaped(&plain);
         let stop_now = if stop.requested() {
             Some(StopReason::Interrupted)
         } else if let Some(r) = stop_reason(model, &cfg.scenario, &cfg.plan, tick, &snap) {
             Some(r)
         } else {
             let tol = cfg.scenario.stop.goal_tolerance;
-            stall = planner.observe(model, tick, tol, &snap);
+            stall = planner.observe(model, tick, tol, &plain);
             stall.is_some().then_some(StopReason::Stalled)
         };
         if let Some(r) = stop_now {
@@ -578,7 +580,7 @@ fn tick_loop<L: CoordinatorLink>(
         }
         let t0 = s.begin_tick(tick, va, planner, model)?;
         // Recording overlaps the robots' computation.
-        let summary = rec.record(model, tick, &s.snapshot(va));
+        let summary = rec.record(model, tick, &planner.shaped(&s.snapshot(va)));
         progress.update(tick, summary.members, summary.deviation);
         if let Some(l) = live.as_deref_mut() {
             l.tick(tick, &s.snapshot(va), &summary, planner.replans());

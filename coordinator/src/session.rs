@@ -86,6 +86,7 @@ impl Members {
             order: &[],
             trail: &[],
             follow: &[],
+            shape: formation::shape::ShapeFrame::RING,
             deadline_ms: self.deadline_ms,
         }
     }
@@ -401,6 +402,7 @@ impl<'c, L: CoordinatorLink> Session<'c, L> {
             order: self.order.as_slice(),
             trail: planner.trail(),
             follow: planner.following(),
+            shape: planner.shape(),
             ..self.members.snapshot(tick, SnapshotKind::Tick, va)
         };
         let link = self

@@ -15,9 +15,10 @@
 //! target with the magnitude the goal term would have at the remaining
 //! route length, so the agent does not slow down at a waypoint.
 
-use crate::dynamics::{step_virtual_agent_with, AgentState, Model, Snapshot};
+use crate::dynamics::{step_virtual_agent_with, AgentState, Model, Shaped, Snapshot};
 pub use crate::route::RouteSettings;
 use crate::route::{Route, RouteParams};
+use crate::shape::{ShapeFrame, ShapePlanner};
 use nalgebra::Vector2;
 use serde::Serialize;
 
@@ -119,6 +120,9 @@ pub struct AgentPlanner {
     robots: Vec<Option<Best>>,
     follow: Vec<bool>,
     metrics: RouteMetrics,
+    shape: ShapePlanner,
+    /// The tick of the snapshot the next [`AgentPlanner::step`] reads.
+    tick: u64,
 }
 
 impl AgentPlanner {
@@ -143,6 +147,8 @@ impl AgentPlanner {
             robots: vec![None; slots],
             follow: vec![false; slots],
             metrics: RouteMetrics::default(),
+            shape: ShapePlanner::new(model.shape.clone()),
+            tick: 0,
         };
         if let Some(r) = &route {
             p.metrics.waypoints = r.waypoints.iter().map(|w| [w.x, w.y]).collect();
@@ -152,11 +158,17 @@ impl AgentPlanner {
             p.metrics.squeezes = r.squeezes;
             p.metrics.warning = route_warning(&model.route, r);
         }
-        p.set_route(route);
+        p.set_route(model, route);
         p
     }
 
-    fn set_route(&mut self, route: Option<Route>) {
+    fn set_route(&mut self, model: &Model, route: Option<Route>) {
+        if let Some(r) = &route {
+            let obstacles = &model.obstacles;
+            self.shape.set_route(&r.waypoints, |q| {
+                crate::obstacle::min_clearance(obstacles, q)
+            });
+        }
         self.targets = route
             .as_ref()
             .map(|r| {
@@ -198,8 +210,30 @@ impl AgentPlanner {
         self.settings.enabled.then(|| self.metrics.clone())
     }
 
-    /// The agent's state at tick `k + 1` from the snapshot of tick `k`.
+    /// The shape in force at the tick of the next [`AgentPlanner::step`]
+    /// (what that tick's snapshot carries).
+    pub fn shape(&self) -> ShapeFrame {
+        self.shape.frame()
+    }
+
+    /// What `metrics.json` reports of the shape.
+    pub fn shape_metrics(&self) -> &crate::shape::ShapeMetrics {
+        self.shape.metrics()
+    }
+
+    /// `snap` with the shape in force, for whoever measures the formation
+    /// against it (the stop decision, the metrics).
+    pub fn shaped<'a, S: Snapshot + ?Sized>(&self, snap: &'a S) -> Shaped<'a, S> {
+        Shaped {
+            snap,
+            shape: self.shape.frame(),
+        }
+    }
+
+    /// The agent's state at tick `k + 1` from the snapshot of tick `k`,
+    /// and the shape in force at tick `k + 1`.
     pub fn step<S: Snapshot + ?Sized>(&mut self, model: &Model, snap: &S) -> AgentState {
+        let snap = &self.shaped(snap);
         let pos = snap.virtual_agent().pos;
         let attraction = match &self.route {
             None => crate::field::goal_force(model.va.lambda, pos, model.va.goal),
@@ -212,6 +246,9 @@ impl AgentPlanner {
         self.metrics.agent_safety_ticks += u64::from(acted);
         self.metrics.agent_path_length += (next.pos - pos).norm();
         self.pass_points(next.pos);
+        self.tick += 1;
+        self.shape
+            .step(self.tick, next.pos, next.vel, model.va.goal);
         next
     }
 
@@ -333,6 +370,7 @@ impl AgentPlanner {
             .filter(|&j| snap.robot(j).is_some())
             .count();
         let ring = model.equilibrium_radius(members);
+        let shape = self.shape.frame();
         let s = &self.settings;
         let (mut sum, mut out) = (0.0, Vec::new());
         for (id, best) in self.robots.iter_mut().enumerate() {
@@ -341,7 +379,7 @@ impl AgentPlanner {
                 self.follow[id] = false;
                 continue;
             };
-            let lag = ((me.pos - va).norm() - ring).max(0.0);
+            let lag = shape.offset(me.pos - va, ring).max(0.0);
             let b = best.get_or_insert(Best { value: lag, tick });
             let idle = b.update(lag, tick, s.stall_progress, lag <= s.stall_lag);
             self.follow[id] = lag > s.stall_lag && idle >= s.stall_ticks / 3;
@@ -379,7 +417,7 @@ impl AgentPlanner {
                 waypoints: r.waypoints.iter().map(|w| [w.x, w.y]).collect(),
                 squeezes: r.squeezes,
             });
-            self.set_route(Some(r));
+            self.set_route(model, Some(r));
         } else {
             self.metrics.replans.push(Replan {
                 tick,

@@ -12,6 +12,7 @@ use crate::field::{FpfParams, Repulsion};
 pub(crate) use crate::grid::ObstacleGrid;
 pub use crate::grid::{grid_cell, near_in_order, NeighbourGrid, SearchHint};
 use crate::obstacle::Obstacle;
+pub use crate::shape::ShapeFrame;
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
@@ -59,6 +60,45 @@ pub trait Snapshot {
     fn follows_trail(&self, _id: usize) -> bool {
         false
     }
+    /// The formation's shape in force ([`crate::shape`]); the paper's ring
+    /// by default.
+    fn shape(&self) -> ShapeFrame {
+        ShapeFrame::RING
+    }
+}
+
+/// A snapshot with the shape in force set (what the planner and the
+/// metrics read when they measure the formation against its shape).
+#[derive(Debug, Clone, Copy)]
+pub struct Shaped<'a, S: ?Sized> {
+    /// The snapshot.
+    pub snap: &'a S,
+    /// The shape in force.
+    pub shape: ShapeFrame,
+}
+
+impl<S: Snapshot + ?Sized> Snapshot for Shaped<'_, S> {
+    fn virtual_agent(&self) -> AgentState {
+        self.snap.virtual_agent()
+    }
+    fn slots(&self) -> usize {
+        self.snap.slots()
+    }
+    fn robot(&self, id: usize) -> Option<AgentState> {
+        self.snap.robot(id)
+    }
+    fn trail_len(&self) -> usize {
+        self.snap.trail_len()
+    }
+    fn trail_point(&self, k: usize) -> Vector2<f64> {
+        self.snap.trail_point(k)
+    }
+    fn follows_trail(&self, id: usize) -> bool {
+        self.snap.follows_trail(id)
+    }
+    fn shape(&self) -> ShapeFrame {
+        self.shape
+    }
 }
 
 /// A snapshot with the virtual agent's trail added (the reference
@@ -71,6 +111,8 @@ pub struct Trailed<'a, S: ?Sized> {
     pub trail: &'a [Vector2<f64>],
     /// Per slot: told to follow the trail (empty: nobody).
     pub follow: &'a [bool],
+    /// The shape in force.
+    pub shape: ShapeFrame,
 }
 
 impl<S: Snapshot + ?Sized> Snapshot for Trailed<'_, S> {
@@ -91,6 +133,9 @@ impl<S: Snapshot + ?Sized> Snapshot for Trailed<'_, S> {
     }
     fn follows_trail(&self, id: usize) -> bool {
         self.follow.get(id).copied().unwrap_or(false)
+    }
+    fn shape(&self) -> ShapeFrame {
+        self.shape
     }
 }
 
@@ -249,6 +294,9 @@ pub struct Model {
     pub(crate) guide: Option<std::sync::OnceLock<f64>>,
     /// The route planner's settings.
     pub route: crate::route::RouteSettings,
+    /// The shape planner's settings (only the virtual agent's planner
+    /// reads them; a robot reads the shape in force from its snapshot).
+    pub shape: crate::shape::ShapeSettings,
     /// Memo of [`Model::equilibrium_radius`] by member count.
     pub(crate) eq_cache: std::sync::Mutex<std::collections::BTreeMap<usize, f64>>,
 }
@@ -331,7 +379,7 @@ impl Model {
         let target = self.trail_target(snap, i, q, va.pos);
         let fpf = match target {
             Some(t) => self.guide_force(q, t),
-            None => self.fpf.force(q, va.pos),
+            None => snap.shape().force(&self.fpf, q, va.pos),
         };
         let mut robots = Vector2::zeros();
         for j in peers {
@@ -506,9 +554,10 @@ impl Model {
             .filter(|&j| snap.robot(j).is_some())
             .count();
         let r_eq = self.equilibrium_radius(n);
+        let shape = snap.shape();
         (0..snap.slots())
             .filter_map(move |j| snap.robot(j))
-            .map(move |s| (s.pos - va).norm() - r_eq)
+            .map(move |s| shape.offset(s.pos - va, r_eq))
     }
 }
 

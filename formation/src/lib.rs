@@ -37,6 +37,7 @@ pub mod roster;
 pub mod route;
 pub mod safety;
 pub mod scenario;
+pub mod shape;
 pub mod sim;
 pub mod sweep;
 

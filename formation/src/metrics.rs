@@ -154,6 +154,9 @@ pub struct Metrics {
     pub safety: SafetyMetrics,
     /// Why the run stalled (`null` unless `stop_reason` is `stalled`).
     pub stall: Option<crate::agent::Stall>,
+    /// The formation's shape over the run: the user's, every change with
+    /// its tick and reason, and the route's narrow stretches.
+    pub shape: Option<crate::shape::ShapeMetrics>,
 }
 
 /// How often the robots' steps went beyond the plain dynamics

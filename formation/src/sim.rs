@@ -88,8 +88,9 @@ pub fn settled<S: Snapshot + ?Sized>(model: &Model, stop: &Stop, snap: &S) -> bo
     if pts.is_empty() {
         return false;
     }
+    // The side CV measures a regular polygon: only a ring has one.
     model.formation_deviation(snap) <= stop.settle_deviation
-        && side_cv(va.pos, &pts) <= stop.settle_side_cv
+        && (!snap.shape().is_ring() || side_cv(va.pos, &pts) <= stop.settle_side_cv)
 }
 
 /// The state of a reference run.
@@ -154,6 +155,7 @@ impl Simulation {
             snap: &plain,
             trail: self.planner.trail(),
             follow: self.planner.following(),
+            shape: self.planner.shape(),
         };
         let cutoff = self.model.robot_repulsion.cutoff;
         if let Some(c) = cutoff {
@@ -265,7 +267,7 @@ pub fn simulate_with_faults(
             // The plan is validated: a restarted robot was killed before.
             let _ = sim.roster.rejoin(id);
         }
-        let summary = rec.record(&sim.model, sim.tick, &sim.snapshot());
+        let summary = rec.record(&sim.model, sim.tick, &sim.planner.shaped(&sim.snapshot()));
         let view = TickView {
             tick: sim.tick,
             summary: &summary,
@@ -273,7 +275,9 @@ pub fn simulate_with_faults(
             replans: sim.planner.replans(),
         };
         let go_on = on_tick(&view);
-        if let Some(r) = stop_reason(&sim.model, scenario, plan, sim.tick, &sim.snapshot()) {
+        let plain = sim.snapshot();
+        let shaped = sim.planner.shaped(&plain);
+        if let Some(r) = stop_reason(&sim.model, scenario, plan, sim.tick, &shaped) {
             break r;
         }
         if let Some(s) = sim.observe(scenario.stop.goal_tolerance) {
@@ -299,6 +303,7 @@ pub fn simulate_with_faults(
             source,
         })?;
     metrics.route = sim.planner.metrics();
+    metrics.shape = Some(sim.planner.shape_metrics().clone());
     metrics.stall = stall;
     dir.write_metrics(&metrics)?;
     Ok(metrics)

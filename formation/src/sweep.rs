@@ -694,8 +694,10 @@ pub fn run_in_memory(
     let start = Instant::now();
     let mut stall = None;
     let reason = loop {
-        rec.record(&sim.model, sim.tick, &sim.snapshot());
-        if let Some(r) = stop_reason(&sim.model, scenario, &plan, sim.tick, &sim.snapshot()) {
+        let plain = sim.snapshot();
+        let shaped = sim.planner.shaped(&plain);
+        rec.record(&sim.model, sim.tick, &shaped);
+        if let Some(r) = stop_reason(&sim.model, scenario, &plan, sim.tick, &shaped) {
             break r;
         }
         if let Some(s) = sim.observe(scenario.stop.goal_tolerance) {
@@ -715,6 +717,7 @@ pub fn run_in_memory(
         .finish(reason.as_str(), wall)
         .unwrap_or_else(|_| Metrics::default());
     m.route = sim.planner.metrics();
+    m.shape = Some(sim.planner.shape_metrics().clone());
     m.stall = stall;
     Ok(m)
 }

@@ -288,6 +288,7 @@ fn reference_with_grid_matches_a_full_scan_for_a_whole_run() {
             snap: &snap,
             trail: planner.trail(),
             follow: planner.following(),
+            shape: planner.shape(),
         };
         let next: Vec<_> = (0..robots.len())
             .map(|i| step_robot(&m, &trailed, i))

@@ -58,6 +58,7 @@ const TOP: &[&str] = &[
     "virtual_agent",
     "obstacles",
     "stop",
+    "formation",
     "route",
 ];
 const KEYS: &[&str] = &[

@@ -279,6 +279,7 @@ fn a_robot_that_lags_without_closing_in_is_told_to_follow_the_trail() {
         snap: &snap,
         trail: &trail,
         follow,
+        shape: formation::shape::ShapeFrame::RING,
     };
     let q = nalgebra::Vector2::new(-4.0, -2.8);
     assert_eq!(model.trail_target(&view(&[]), 0, q, va.pos), None);

@@ -185,6 +185,8 @@ fn put_header_fields<S: Sink>(p: &mut Put<'_, S>, h: &SnapshotHeader, check: u32
     p.bytes(&h.scenario_hash).u32(h.capacity).u32(h.members);
     p.f64s(&h.va_pos)
         .f64s(&h.va_vel)
+        .f64s(&h.shape_axes)
+        .f64s(&h.shape_heading)
         .u32(h.deadline_ms)
         .u32(h.ordered);
     for t in &h.trail {
@@ -204,6 +206,8 @@ fn take_header(t: &mut Take<'_>) -> SnapshotHeader {
         members: t.u32(),
         va_pos: t.f64x2(),
         va_vel: t.f64x2(),
+        shape_axes: t.f64x2(),
+        shape_heading: t.f64x2(),
         deadline_ms: t.u32(),
         ordered: t.u32(),
         trail: std::array::from_fn::<_, TRAIL_LEN, _>(|_| t.f64x2()),
@@ -412,6 +416,8 @@ mod tests {
             members: 1,
             va_pos: [1.5, -0.0],
             va_vel: [f64::MIN_POSITIVE, 3.0e300],
+            shape_axes: [1.5, 0.125],
+            shape_heading: [-0.6, 0.8],
             deadline_ms: 2000,
             ordered: 1,
             trail: std::array::from_fn(|k| [k as f64, -(k as f64)]),

@@ -15,7 +15,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the wire protocol defined in this module. Bump on any layout or semantic change.
 /// Every header/report carries it in its `protocol_version` field.
-pub const PROTOCOL_VERSION: u32 = 6;
+pub const PROTOCOL_VERSION: u32 = 7;
 
 /// How many points of the virtual agent's trail (the route points it has
 /// passed, newest last) a snapshot carries; equals `formation::agent::TRAIL_LEN`
@@ -143,12 +143,12 @@ impl From<ReportKind> for u32 {
 /// User header of the snapshot service (`fpf/snapshot`). The payload is a `[RobotSlot]` slice
 /// of length `capacity`, indexed by robot id.
 ///
-/// Layout (240 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4 `kind`,
+/// Layout (272 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4 `kind`,
 /// 8 `tick`, 16 `generation`, 24 `scenario_hash`, 56 `capacity`, 60 `members`, 64 `va_pos`,
-/// 80 `va_vel`, 96 `deadline_ms`, 100 `ordered`, 104 `trail`, 232 `trail_len`,
-/// 236 `check`.
+/// 80 `va_vel`, 96 `shape_axes`, 112 `shape_heading`, 128 `deadline_ms`, 132 `ordered`,
+/// 136 `trail`, 264 `trail_len`, 268 `check`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v6::SnapshotHeader")]
+#[type_name("fpf::v7::SnapshotHeader")]
 #[repr(C)]
 pub struct SnapshotHeader {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -169,6 +169,12 @@ pub struct SnapshotHeader {
     pub va_pos: [f64; 2],
     /// Virtual agent velocity `[vx, vy]`.
     pub va_vel: [f64; 2],
+    /// The formation's shape in force: its semi-axes `[along, across]`
+    /// its heading, as multiples of the ring's radius (`[1, 1]`: the
+    /// paper's ring).
+    pub shape_axes: [f64; 2],
+    /// The shape's heading as a unit vector `[cos, sin]`.
+    pub shape_heading: [f64; 2],
     /// Time budget for robots to report this tick, in milliseconds.
     pub deadline_ms: u32,
     /// How many slots carry a valid [`RobotSlot::order`] entry: `members`
@@ -198,6 +204,8 @@ assert_no_padding!(SnapshotHeader {
     members: u32,
     va_pos: [f64; 2],
     va_vel: [f64; 2],
+    shape_axes: [f64; 2],
+    shape_heading: [f64; 2],
     deadline_ms: u32,
     ordered: u32,
     trail: [[f64; 2]; TRAIL_LEN],
@@ -233,7 +241,7 @@ impl SnapshotHeader {
 /// robot reads (its own, each neighbour's, each step of the binary search
 /// over the grid order) would be two cold cache lines instead of one.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v6::RobotSlot")]
+#[type_name("fpf::v7::RobotSlot")]
 #[repr(C)]
 #[repr(align(64))]
 pub struct RobotSlot {
@@ -284,7 +292,7 @@ impl RobotSlot {
 /// 8 `robot`, 12 `pid`, 16 `tick`, 24 `incarnation`, 32 `scenario_hash`, 64 `pos`, 80 `vel`,
 /// 96 `flags`, 100 `_reserved`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v6::Report")]
+#[type_name("fpf::v7::Report")]
 #[repr(C)]
 pub struct Report {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -348,7 +356,7 @@ impl Report {
 /// Layout (16 bytes, align 4, no implicit padding): offsets 0 `seq`,
 /// 4 `robot`, 8 `pid`, 12 `_reserved`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fpf::v6::ReportHeader")]
+#[type_name("fpf::v7::ReportHeader")]
 #[repr(C)]
 pub struct ReportHeader {
     /// The sequence lock's word: odd while the report is rewritten,
@@ -389,7 +397,7 @@ impl ReportHeader {
 /// Layout (56 bytes, align 8, no implicit padding): offsets 0 `protocol_version`, 4
 /// `coordinator_pid`, 8 `wake`, 12 `_reserved`, 16 `scenario_hash`, 48 `len`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
-#[type_name("fpf::v6::AnnounceHeader")]
+#[type_name("fpf::v7::AnnounceHeader")]
 #[repr(C)]
 pub struct AnnounceHeader {
     /// Must equal [`PROTOCOL_VERSION`].
@@ -424,13 +432,14 @@ mod tests {
 
     #[test]
     fn layouts() {
-        assert_eq!(size_of::<SnapshotHeader>(), 240);
-        assert_eq!(offset_of!(SnapshotHeader, trail), 104);
-        assert_eq!(offset_of!(SnapshotHeader, trail_len), 232);
+        assert_eq!(size_of::<SnapshotHeader>(), 272);
+        assert_eq!(offset_of!(SnapshotHeader, trail), 136);
+        assert_eq!(offset_of!(SnapshotHeader, trail_len), 264);
+        assert_eq!(offset_of!(SnapshotHeader, shape_axes), 96);
         assert_eq!(offset_of!(Report, flags), 96);
         assert_eq!(align_of::<SnapshotHeader>(), 8);
         assert_eq!(offset_of!(SnapshotHeader, va_pos), 64);
-        assert_eq!(offset_of!(SnapshotHeader, ordered), 100);
+        assert_eq!(offset_of!(SnapshotHeader, ordered), 132);
         assert_eq!(size_of::<RobotSlot>(), 64);
         assert_eq!(align_of::<RobotSlot>(), 64);
         assert_eq!(offset_of!(RobotSlot, order_cell), 52);
@@ -468,17 +477,17 @@ mod tests {
         unsafe {
             assert_eq!(
                 <SnapshotHeader as ZeroCopySend>::type_name(),
-                "fpf::v6::SnapshotHeader"
+                "fpf::v7::SnapshotHeader"
             );
             assert!(<SnapshotHeader as ZeroCopySend>::type_name().starts_with(&v));
             assert_eq!(
                 <RobotSlot as ZeroCopySend>::type_name(),
-                "fpf::v6::RobotSlot"
+                "fpf::v7::RobotSlot"
             );
-            assert_eq!(<Report as ZeroCopySend>::type_name(), "fpf::v6::Report");
+            assert_eq!(<Report as ZeroCopySend>::type_name(), "fpf::v7::Report");
             assert_eq!(
                 <AnnounceHeader as ZeroCopySend>::type_name(),
-                "fpf::v6::AnnounceHeader"
+                "fpf::v7::AnnounceHeader"
             );
         }
     }

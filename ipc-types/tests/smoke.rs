@@ -195,6 +195,8 @@ fn snapshot_reports_done_and_cleanup() {
         members: ROBOTS.len() as u32,
         va_pos: [1.0, 2.0],
         va_vel: [0.1, 0.2],
+        shape_axes: [1.0, 1.0],
+        shape_heading: [1.0, 0.0],
         deadline_ms: 50,
         ordered: 0,
         trail: [[0.5, 0.0]; ipc_types::wire::TRAIL_LEN],

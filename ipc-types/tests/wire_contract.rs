@@ -58,7 +58,37 @@ const PINNED: &[(u32, &[Pinned])] = &[
         6,
         &[HEADER_V3, SLOT_V6, REPORT_V2, REPORT_HEADER_V5, ANNOUNCE_V2],
     ),
+    // 7: the header carries the formation's shape in force (axes and
+    // heading) after the virtual agent's state.
+    (
+        7,
+        &[HEADER_V7, SLOT_V6, REPORT_V2, REPORT_HEADER_V5, ANNOUNCE_V2],
+    ),
 ];
+
+const HEADER_V7: Pinned = Pinned {
+    name: "SnapshotHeader",
+    size: 272,
+    align: 8,
+    fields: &[
+        ("protocol_version", 0, 4),
+        ("kind", 4, 4),
+        ("tick", 8, 8),
+        ("generation", 16, 8),
+        ("scenario_hash", 24, 32),
+        ("capacity", 56, 4),
+        ("members", 60, 4),
+        ("va_pos", 64, 16),
+        ("va_vel", 80, 16),
+        ("shape_axes", 96, 16),
+        ("shape_heading", 112, 16),
+        ("deadline_ms", 128, 4),
+        ("ordered", 132, 4),
+        ("trail", 136, 128),
+        ("trail_len", 264, 4),
+        ("check", 268, 4),
+    ],
+};
 
 const SLOT_V6: Pinned = Pinned {
     align: 64,
@@ -200,6 +230,8 @@ fn measured() -> Vec<Layout> {
             members,
             va_pos,
             va_vel,
+            shape_axes,
+            shape_heading,
             deadline_ms,
             ordered,
             trail,

@@ -8,6 +8,7 @@
 use formation::dynamics::{
     near_in_order, step_robot_detailed, NeighbourGrid, SearchHint, SliceSnapshot, Step,
 };
+use formation::shape::ShapeFrame;
 use formation::{AgentState, Model, Snapshot};
 use ipc_types::wire::TRAIL_LEN;
 use ipc_types::{
@@ -41,6 +42,8 @@ pub struct SnapshotOut<'a> {
     pub trail: &'a [Vector2<f64>],
     /// Per slot: told to follow the trail.
     pub follow: &'a [bool],
+    /// The formation's shape in force.
+    pub shape: ShapeFrame,
     /// The tick deadline robots are held to (ms).
     pub deadline_ms: u64,
 }
@@ -63,6 +66,7 @@ impl SnapshotOut<'_> {
             order: &[],
             trail: &[],
             follow: &[],
+            shape: ShapeFrame::RING,
             deadline_ms: 0,
         }
     }
@@ -79,6 +83,8 @@ impl SnapshotOut<'_> {
             members: self.robots.iter().filter(|r| r.is_some()).count() as u32,
             va_pos: [self.va.pos.x, self.va.pos.y],
             va_vel: [self.va.vel.x, self.va.vel.y],
+            shape_axes: self.shape.axes,
+            shape_heading: self.shape.heading,
             deadline_ms: self.deadline_ms.min(u32::MAX as u64) as u32,
             ordered: self.order.len() as u32,
             trail: trail_array(self.trail),
@@ -236,6 +242,13 @@ impl Snapshot for WireSnapshot<'_> {
         self.slots.get(id).is_some_and(|s| s.follow != 0)
     }
 
+    fn shape(&self) -> ShapeFrame {
+        ShapeFrame {
+            axes: self.header.shape_axes,
+            heading: self.header.shape_heading,
+        }
+    }
+
     fn trail_point(&self, k: usize) -> Vector2<f64> {
         let p = self.header.trail.get(k).copied().unwrap_or_default();
         Vector2::new(p[0], p[1])
@@ -331,6 +344,10 @@ mod tests {
             order: &[],
             trail: &trail,
             follow: &[false, false, true],
+            shape: ShapeFrame {
+                axes: [1.5, 0.25],
+                heading: [0.6, 0.8],
+            },
             deadline_ms: 250,
         };
         let header = out.header();
@@ -340,6 +357,7 @@ mod tests {
             slots: &slots,
         };
         assert_eq!(view.virtual_agent(), out.va);
+        assert_eq!(view.shape(), out.shape);
         for (i, r) in robots.iter().enumerate() {
             assert_eq!(view.robot(i), *r);
         }

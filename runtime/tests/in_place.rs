@@ -39,6 +39,7 @@ fn publish(c: &mut Iceoryx2Coordinator, tick: u64) {
         order: &[],
         trail: &[],
         follow: &[false; N],
+        shape: formation::shape::ShapeFrame::RING,
         deadline_ms: 1000,
     };
     c.begin_tick(N as u32);

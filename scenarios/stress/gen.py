@@ -82,6 +82,10 @@ def scenario(n: int, max_ticks: int) -> str:
         v = [[cx - b, cy - b], [cx + b, cy - b], [cx + b, cy + b], [cx - b, cy + b]]
         vs = ", ".join(f"[{p[0]:.4f}, {p[1]:.4f}]" for p in v)
         lines += ["", "[[obstacles]]", 'type = "polygon"', f"vertices = [{vs}]"]
+    # The ring keeps its shape: this scenario measures the runtime, and its
+    # obstacle field is points scattered through the formation, not a
+    # corridor to flatten for.
+    lines += ["", "[formation]", 'adapt = "off"']
     lines += ["", "[stop]", "when_settled = false", ""]
     return "\n".join(lines)
 

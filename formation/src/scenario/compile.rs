@@ -4,6 +4,7 @@ use super::{Safety, Scenario};
 use crate::dynamics::{AgentState, Model, Pacing, VirtualAgentModel};
 use crate::issue::{Issue, Issues};
 use crate::route::{Route, RouteError, RouteParams, RouteSettings};
+use crate::shape::{Adapt, ShapeKind, ShapeSettings};
 use nalgebra::Vector2;
 
 impl Scenario {
@@ -37,6 +38,7 @@ impl Scenario {
             .guide_pull()
             .unwrap_or_else(|| model.fpf.peak_pull(10.0 / model.fpf.s1).1);
         model.route = self.route_settings(&model, peak_pull);
+        model.shape = self.shape_settings(&model);
         Ok(model)
     }
 
@@ -135,6 +137,7 @@ impl Scenario {
                 stall_lag: 0.0,
                 max_replans: 0,
             },
+            shape: self.shape_settings_without_route(),
             eq_cache: Default::default(),
         };
         Ok(model)
@@ -160,6 +163,48 @@ impl Scenario {
             stall_progress: rs.stall_progress,
             stall_lag: rs.stall_lag,
             max_replans: rs.max_replans,
+        }
+    }
+
+    /// The `[formation]` table compiled against the model and its route
+    /// settings: the ring it scales is the formation's equilibrium ring,
+    /// and it flattens where the route keeps less than the formation
+    /// clearance.
+    fn shape_settings(&self, model: &Model) -> ShapeSettings {
+        let ring = model.equilibrium_radius(self.robots.count);
+        let f = &self.formation;
+        let along = ring * f.axes()[0].max(1.0);
+        ShapeSettings {
+            ring,
+            formation_clearance: model.route.params.formation_clearance,
+            pull_clearance: model.route.pull_clearance,
+            // The formation's front, plus what the agent covers while an
+            // axis changes all the way.
+            look_ahead: along + self.robots.radius + self.virtual_agent.max_speed / f.morph_rate,
+            ..self.shape_settings_without_route()
+        }
+    }
+
+    /// The shape settings that need no route: the user's shape and rates;
+    /// no adaptation.
+    fn shape_settings_without_route(&self) -> ShapeSettings {
+        let f = &self.formation;
+        ShapeSettings {
+            base: f.axes(),
+            heading: f.heading.map(f64::to_radians),
+            turn_per_tick: f.turn_rate.to_radians() * self.dt,
+            morph_per_tick: f.morph_rate * self.dt,
+            adapt: f.adapt == Adapt::Width && self.route.enabled,
+            ring: 0.0,
+            robot_radius: self.robots.radius,
+            formation_clearance: 0.0,
+            pull_clearance: 0.0,
+            look_ahead: 0.0,
+            squeezes_short_gaps: self.robots.count <= f.squeeze_robots,
+            name: match f.shape {
+                ShapeKind::Ring => "ring",
+                ShapeKind::Ellipse => "ellipse",
+            },
         }
     }
 

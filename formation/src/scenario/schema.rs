@@ -4,6 +4,7 @@
 use crate::dynamics::{DampingMode, Pacing};
 use crate::field::Repulsion;
 use crate::obstacle::Obstacle;
+pub use crate::shape::FormationSpec;
 use serde::{Deserialize, Serialize};
 
 /// The largest robot count a scenario may ask for.
@@ -42,6 +43,10 @@ pub struct Scenario {
     /// The virtual agent's route planning and stall detection.
     #[serde(default)]
     pub route: RouteSpec,
+    /// The formation's shape, its heading and how it changes along the
+    /// route ([`crate::shape`]); the paper's ring by default.
+    #[serde(default, skip_serializing_if = "FormationSpec::is_default")]
+    pub formation: FormationSpec,
 }
 
 /// The robots' count, size and start positions.

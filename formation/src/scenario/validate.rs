@@ -88,6 +88,7 @@ impl Scenario {
         let obstacles_ok = self.obstacle_issues(&mut issues);
         self.virtual_agent_issues(obstacles_ok, &mut issues);
         self.route_issues(&mut issues);
+        self.formation.validate(&mut issues);
         self.stop_issues(&mut issues);
         self.robots_issues(&mut issues);
         self.physics_issues(fpf.as_ref(), &mut issues);
