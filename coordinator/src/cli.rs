@@ -491,9 +491,29 @@ pub fn print_summary(m: &formation::metrics::Metrics, out: &std::path::Path) {
             "  final formation: mean radius {:.4} m (design {:.4}, equilibrium {:.4}), spread {:.2e} m, side cv {:.2e}",
             m.formation.final_mean_radius, m.formation.target_radius, m.formation.equilibrium_radius, m.formation.final_radius_spread, m.formation.final_side_cv
         );
+    print_shape_summary(m);
     print_route_summary(m);
     println!("  trace digest {}", m.trace_digest);
     println!("  outputs in {}", out.display());
+}
+
+/// The shape: the user's, the place error at the end, and how often it
+/// changed along the route.
+fn print_shape_summary(m: &formation::metrics::Metrics) {
+    let Some(sh) = &m.shape else { return };
+    let f = &m.formation;
+    println!(
+        "  shape: {} [{:.2}, {:.2}], at the end [{:.2}, {:.2}] with place error {:.4} m ({:.2} % of its size); changed {} times, {:.1} s not the user's",
+        sh.shape,
+        sh.axes[0],
+        sh.axes[1],
+        f.final_shape_axes[0],
+        f.final_shape_axes[1],
+        f.final_shape_error,
+        100.0 * f.final_shape_error_ratio,
+        sh.changes.len(),
+        sh.ticks_changed as f64 * m.dt
+    );
 }
 
 /// The route, the safety filter and a stall, as lines of the summary.

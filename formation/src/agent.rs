@@ -158,6 +158,13 @@ impl AgentPlanner {
             p.metrics.squeezes = r.squeezes;
             p.metrics.warning = route_warning(&model.route, r);
         }
+        // The route's start is the trail's first point: a robot left in the
+        // start area behind a corner (the agent and every passed point out
+        // of its sight) heads back to where the route began, from where it
+        // sees the way on.
+        if let Some(start) = route.as_ref().and_then(|r| r.waypoints.first()) {
+            p.trail.push(*start);
+        }
         p.set_route(model, route);
         p
     }

@@ -87,6 +87,14 @@ pub struct FormationMetrics {
     pub final_side_cv: f64,
     /// Number of members at the end.
     pub final_members: usize,
+    /// The shape in force at the end, `[along, across]` as multiples of
+    /// the ring's radius (`[1, 1]`: the ring).
+    pub final_shape_axes: [f64; 2],
+    /// The largest distance of a member from the shape in force at the
+    /// end (m): the place error.
+    pub final_shape_error: f64,
+    /// `final_shape_error` over the shape's size (its longer semi-axis).
+    pub final_shape_error_ratio: f64,
 }
 
 /// The `stop_reason` of a checkpoint: the run was still going.
@@ -379,6 +387,13 @@ impl Recorder {
             &mut self.scratch_order,
         );
         let deviation = model.formation_deviation(snap);
+        let shape = snap.shape();
+        let f = &mut self.metrics.formation;
+        f.final_shape_axes = shape.axes;
+        f.final_shape_error = deviation;
+        let size =
+            model.equilibrium_radius(self.scratch_ids.len()) * shape.axes[0].max(shape.axes[1]);
+        f.final_shape_error_ratio = if size > 0.0 { deviation / size } else { 0.0 };
         let summary = TickSummary {
             members: self.scratch_ids.len(),
             min_robot_distance: min_rr,

@@ -61,8 +61,17 @@ impl ShapeFrame {
         (u / self.axes[0], w / self.axes[1])
     }
 
+    /// What the potential is multiplied by: the longer semi-axis (at least
+    /// 1), so that along it the pull is as strong as the ring's. Without
+    /// it a column's tail, pulled `1 / along` as hard, is held at a
+    /// corridor's mouth by its corners.
+    #[inline]
+    pub fn gain(&self) -> f64 {
+        self.axes[0].max(self.axes[1]).max(1.0)
+    }
+
     /// The FPF force on a robot at `q` from a virtual agent at `qv`, for
-    /// this shape.
+    /// this shape: the negative gradient of `gain() * fpf.gain * U_v(d')`.
     #[inline]
     pub fn force(&self, fpf: &FpfParams, q: Vector2<f64>, qv: Vector2<f64>) -> Vector2<f64> {
         if self.is_ring() {
@@ -73,7 +82,7 @@ impl ShapeFrame {
         if d == 0.0 {
             return Vector2::zeros();
         }
-        let f = fpf.radial_force(d) / d;
+        let f = fpf.radial_force(d) / d * self.gain();
         let (fu, fw) = (f * us / self.axes[0], f * ws / self.axes[1]);
         let [c, s] = self.heading;
         Vector2::new(c * fu - s * fw, s * fu + c * fw)
@@ -282,7 +291,8 @@ pub struct Stretch {
     pub to: f64,
     /// The smallest clearance along it (m): the free half-width.
     pub clearance: f64,
-    /// Over how long (m) the route stays near that narrowest clearance.
+    /// Over how long (m) the route stays within 15 % of that narrowest
+    /// clearance.
     pub narrow_length: f64,
     /// The axes the formation takes there (the user's when it squeezes
     /// through as it is).
@@ -320,6 +330,11 @@ pub struct ShapeSettings {
 
 /// Sample spacing (m) of the route's clearance profile.
 const PROFILE_STEP: f64 = 0.05;
+
+/// A stretch's narrow part is where its clearance is within this factor of
+/// its narrowest: its length tells a gap in a wall (the paper's 1.0 m gap
+/// in a 0.3 m wall is narrow for 0.85 m) from a corridor.
+const NARROW_SLACK: f64 = 1.15;
 
 /// The most samples a route's clearance profile takes (a 1 km route at
 /// [`PROFILE_STEP`]).
@@ -595,7 +610,7 @@ fn find_stretches(
 /// One narrow stretch from its samples `(along, clearance)`.
 fn stretch(s: &ShapeSettings, samples: &[(f64, f64)], step: f64) -> Stretch {
     let c = samples.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
-    let near = 0.5 * (c + s.formation_clearance);
+    let near = c * NARROW_SLACK;
     let narrow = samples.iter().filter(|p| p.1 <= near).count() as f64 * step;
     let long = narrow > 2.0 * s.ring;
     let axes = if long || !s.squeezes_short_gaps {
@@ -670,7 +685,7 @@ mod tests {
         let f = ellipse(1.6, 0.3, 30.0);
         let pot = |q: Vector2<f64>| {
             let (u, w) = f.scaled(q);
-            p.potential((u * u + w * w).sqrt())
+            f.gain() * p.potential((u * u + w * w).sqrt())
         };
         let h = 1e-6;
         for k in 1..40 {

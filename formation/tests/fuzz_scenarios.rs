@@ -23,7 +23,12 @@ use toml::{Table, Value};
 fn shipped() -> Vec<(String, Table)> {
     let dir = common::scenarios_dir();
     let mut out = Vec::new();
-    for sub in [dir.clone(), dir.join("maps"), dir.join("stress")] {
+    for sub in [
+        dir.clone(),
+        dir.join("maps"),
+        dir.join("stress"),
+        dir.join("shapes"),
+    ] {
         let mut files: Vec<_> = std::fs::read_dir(&sub)
             .unwrap()
             .map(|e| e.unwrap().path())

@@ -562,6 +562,30 @@ fn a_routed_map_with_trail_guidance_matches_simulate_bit_for_bit() {
 }
 
 #[test]
+fn a_corridor_passed_as_a_column_matches_simulate_bit_for_bit() {
+    // The shape in force (flattened ahead of the corridor, a ring again
+    // after it) travels in every snapshot: each robot process acts on the
+    // same shape at the same tick as the reference.
+    let sc = scenario("shapes/corridor.toml");
+    let reference = reference_digest(&sc);
+    let out = temp_dir("corridor");
+    let rid = run_id("corridor");
+    let r = run(
+        coordinator_run(&sc, &out, rid.as_str())
+            .arg("--spawn")
+            .arg("--no-plots"),
+        T,
+    );
+    r.expect_code(0);
+    let m = assert_run_ok(&out, &reference, 5);
+    assert_eq!(m["stop_reason"], "settled");
+    let changes = m["shape"]["changes"].as_array().expect("shape changes");
+    assert_eq!(changes.len(), 2, "{m:#}");
+    assert!(changes[0]["axes"][1].as_f64().unwrap() < 0.2, "{m:#}");
+    assert_clean(&rid);
+}
+
+#[test]
 fn spawned_robots_do_not_inherit_the_coordinators_descriptors() {
     let out = temp_dir("fds");
     let rid = run_id("fd");

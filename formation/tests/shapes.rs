@@ -1,0 +1,111 @@
+//! Formations that change shape: the corridor the ring stalls in, passed
+//! as a column; a user's ellipse that turns with the route; and the
+//! paper's gap, still squeezed through as a ring.
+
+mod common;
+
+use common::{run, scenarios_dir};
+use formation::metrics::Metrics;
+use formation::Scenario;
+
+fn load(name: &str) -> Scenario {
+    Scenario::load(&scenarios_dir().join(name)).expect("shipped scenario loads")
+}
+
+fn assert_arrived(m: &Metrics) {
+    assert_eq!(m.stop_reason, "settled", "{m:#?}");
+    assert!(m.reached_goal);
+    assert_eq!(m.collisions.robot_robot, 0, "{:?}", m.collisions);
+    assert_eq!(m.collisions.robot_obstacle, 0, "{:?}", m.collisions);
+    assert_eq!(m.formation.final_members, m.robots, "no robot left behind");
+    assert!(
+        m.formation.final_shape_error_ratio < 0.02,
+        "place error {} of the shape's size",
+        m.formation.final_shape_error_ratio
+    );
+}
+
+#[test]
+fn a_corridor_longer_than_the_ring_is_passed_as_a_column() {
+    let s = load("shapes/corridor.toml");
+    let m = run(&s, "corridor");
+    assert_arrived(&m);
+    let sh = m.shape.as_ref().expect("shape metrics");
+    // One flattening ahead of the corridor, one return to the ring after.
+    assert_eq!(sh.changes.len(), 2, "{:?}", sh.changes);
+    assert!(sh.changes[0].axes[1] < 0.2, "{:?}", sh.changes[0]);
+    assert!(
+        sh.changes[0].reason.contains("0.70 m wide"),
+        "{:?}",
+        sh.changes[0]
+    );
+    assert_eq!(sh.changes[1].axes, [1.0, 1.0]);
+    assert!(sh.changes[0].tick < sh.changes[1].tick);
+    assert!(sh.min_across < 0.2);
+    // Back to the paper's regular pentagon at the goal.
+    assert_eq!(m.formation.final_shape_axes, [1.0, 1.0]);
+    assert!(m.formation.final_side_cv <= s.stop.settle_side_cv);
+}
+
+#[test]
+fn the_same_corridor_with_a_fixed_ring_stalls() {
+    // The contrast that makes the test above mean something: the paper's
+    // ring alone is held at the corridor by the walls.
+    let mut s = load("shapes/corridor.toml");
+    s.formation.adapt = formation::shape::Adapt::Off;
+    let m = run(&s, "corridor_fixed");
+    assert_eq!(m.stop_reason, "stalled", "{m:#?}");
+    assert!(!m.reached_goal);
+    assert!(m.shape.as_ref().expect("shape").changes.is_empty());
+}
+
+#[test]
+fn a_users_ellipse_turns_with_the_route_and_settles_on_its_curve() {
+    let s = load("shapes/ellipse_turn.toml");
+    let m = run(&s, "ellipse_turn");
+    assert_arrived(&m);
+    assert_eq!(m.formation.final_shape_axes, [1.4, 0.7]);
+    let sh = m.shape.as_ref().expect("shape");
+    assert_eq!(sh.shape, "ellipse");
+    assert!(sh.changes.is_empty(), "{:?}", sh.changes);
+}
+
+#[test]
+fn the_papers_gap_is_squeezed_through_as_a_ring() {
+    // A gap shorter than the formation: no change of shape, so the
+    // paper's behaviour (and its digest, pinned in host_independent.rs).
+    for name in ["narrow_passage.toml", "passage.toml"] {
+        let s = load(name);
+        let m = run(&s, name);
+        assert_eq!(m.stop_reason, "settled", "{name}");
+        let sh = m.shape.as_ref().expect("shape");
+        assert!(sh.changes.is_empty(), "{name}: {:?}", sh.changes);
+        assert_eq!(sh.stretches.len(), 1, "{name}: {:?}", sh.stretches);
+        assert_eq!(sh.stretches[0].axes, [1.0, 1.0], "{name}");
+        assert!(sh.stretches[0].narrow_length < 2.0 * m.formation.equilibrium_radius);
+    }
+}
+
+#[test]
+fn bad_formation_fields_are_named() {
+    let text = std::fs::read_to_string(scenarios_dir().join("shapes/ellipse_turn.toml"))
+        .expect("reads")
+        .replace("across = 0.7", "across = -0.7\nturn_rate = 0.0");
+    let s = Scenario::from_toml(&text).expect("parses");
+    let issues = s.validate().expect_err("refused");
+    let paths: Vec<_> = issues.0.iter().map(|i| i.path.as_str()).collect();
+    assert!(paths.contains(&"formation.across"), "{paths:?}");
+    assert!(paths.contains(&"formation.turn_rate"), "{paths:?}");
+    let ring = text.replace("shape = \"ellipse\"", "shape = \"ring\"");
+    let issues = Scenario::from_toml(&ring)
+        .expect("parses")
+        .validate()
+        .expect_err("a ring with axes is refused");
+    assert!(
+        issues.0.iter().any(|i| i.path == "formation.shape"),
+        "{issues}"
+    );
+    let unknown = text.replace("[formation]", "[formation]\nwobble = 1");
+    let e = Scenario::from_toml(&unknown).expect_err("unknown field");
+    assert!(e.to_string().contains("wobble"), "{e}");
+}
