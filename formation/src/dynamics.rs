@@ -425,12 +425,17 @@ impl Model {
         self.scene.visible(a, b, clearance)
     }
 
-    /// Where robot `i` at `q` heads instead of its ring: `None` while it
+    /// Where robot `i` at `q` heads instead of its place: `None` while it
     /// sees the virtual agent at `va` (the segment between them touches no
-    /// obstacle) and is not told to follow the trail, else the newest trail
-    /// point it sees (`None` if it sees none, and then the FPF pulls as
-    /// usual). Only the snapshot is read, so a robot process decides
-    /// exactly as the reference does.
+    /// obstacle) and is not told to follow the trail; the agent itself
+    /// when it sees it and is told to follow (the agent is on the route, so
+    /// a robot held at a corridor's mouth is pulled along its middle, not
+    /// into its corner); else the newest trail point it sees (`None` if it
+    /// sees none, and then the FPF pulls as usual). The trail's first point
+    /// is the route's start; alone, it guides only a robot told to follow,
+    /// so robots that are not spend no visibility test on it. Only the
+    /// snapshot is read, so a robot process decides exactly as the
+    /// reference does.
     pub fn trail_target<S: Snapshot + ?Sized>(
         &self,
         snap: &S,
@@ -440,8 +445,12 @@ impl Model {
     ) -> Option<Vector2<f64>> {
         self.guide.as_ref()?;
         let n = snap.trail_len();
-        if n == 0 || (!snap.follows_trail(i) && self.visible(q, va, 0.0)) {
+        let follows = snap.follows_trail(i);
+        if n == 0 || (n == 1 && !follows) {
             return None;
+        }
+        if self.visible(q, va, 0.0) {
+            return follows.then_some(va);
         }
         (0..n)
             .rev()

@@ -154,6 +154,12 @@ pub struct FormationSpec {
     /// paper's way (default 10); a larger formation changes shape for it.
     #[serde(default = "default_squeeze_robots")]
     pub squeeze_robots: usize,
+    /// The smallest distance (m) between neighbours spread evenly on the
+    /// ring (default: 4 robot radii, one body's width between two bodies);
+    /// a swarm too large for the field's ring gets a field stretched to a
+    /// ring this sparse ([`crate::Scenario::swarm_scale`]). 0: never.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spacing: Option<f64>,
 }
 
 fn one() -> f64 {
@@ -180,6 +186,7 @@ impl Default for FormationSpec {
             adapt: Adapt::Width,
             morph_rate: default_morph_rate(),
             squeeze_robots: default_squeeze_robots(),
+            spacing: None,
         }
     }
 }
@@ -213,6 +220,11 @@ impl FormationSpec {
         *self == FormationSpec::default()
     }
 
+    /// The neighbour spacing for robots of `radius`: `spacing`, or 4 radii.
+    pub fn spacing_for(&self, radius: f64) -> f64 {
+        self.spacing.unwrap_or(4.0 * radius)
+    }
+
     /// The user's shape's axes.
     pub fn axes(&self) -> [f64; 2] {
         match self.shape {
@@ -236,6 +248,16 @@ impl FormationSpec {
         positive("across", self.across, "a multiple of the ring's radius");
         positive("turn_rate", self.turn_rate, "degrees per second");
         positive("morph_rate", self.morph_rate, "ring radii per second");
+        if let Some(sp) = self.spacing {
+            if !(sp.is_finite() && sp >= 0.0) {
+                issues.push(Issue::new(
+                    "formation.spacing",
+                    format!(
+                        "must be a finite distance >= 0 m (0: never stretch the ring), got {sp}"
+                    ),
+                ));
+            }
+        }
         if let Some(h) = self.heading {
             if !h.is_finite() {
                 issues.push(Issue::new(
@@ -613,7 +635,11 @@ fn stretch(s: &ShapeSettings, samples: &[(f64, f64)], step: f64) -> Stretch {
     let near = c * NARROW_SLACK;
     let narrow = samples.iter().filter(|p| p.1 <= near).count() as f64 * step;
     let long = narrow > 2.0 * s.ring;
-    let axes = if long || !s.squeezes_short_gaps {
+    // Within a robot's diameter of the pull clearance, the squeezed ring's
+    // robots are pushed back about as hard as they are pulled through
+    // (sweep of docs/sweeps.md: a ring stalls in a 0.6 m gap 0.5 m long).
+    let tight = c < s.pull_clearance + 2.0 * s.robot_radius;
+    let axes = if long || tight || !s.squeezes_short_gaps {
         column_axes(s, c)
     } else {
         s.base

@@ -267,13 +267,16 @@ fn a_robot_that_lags_without_closing_in_is_told_to_follow_the_trail() {
         assert_eq!(planner.following()[0], tick >= third, "tick {tick}");
         assert!(!planner.following()[1..].iter().any(|&f| f), "in place");
     }
-    // Told to follow, it heads for the trail although it sees the agent;
-    // not told, the FPF pulls it.
+    // Told to follow, it heads for the agent it sees (which is on the
+    // route) rather than for its place; not told, the FPF pulls it.
     let snap = SliceSnapshot {
         va,
         robots: &robots,
     };
-    let trail = [nalgebra::Vector2::new(-4.0, -1.0)];
+    let trail = [
+        nalgebra::Vector2::new(-4.0, -1.0),
+        nalgebra::Vector2::new(1.0, -1.0),
+    ];
     let told = [true, false, false, false, false];
     let view = |follow: &'static [bool]| Trailed {
         snap: &snap,
@@ -286,8 +289,24 @@ fn a_robot_that_lags_without_closing_in_is_told_to_follow_the_trail() {
     let follow: &'static [bool] = Box::leak(Box::new(told));
     assert_eq!(
         model.trail_target(&view(follow), 0, q, va.pos),
-        Some(trail[0])
+        Some(va.pos)
     );
+    // Behind the wall, out of the agent's sight, it heads for the trail.
+    let behind = nalgebra::Vector2::new(0.5, -2.8);
+    assert!(!model.visible(behind, va.pos, 0.0));
+    assert_eq!(
+        model.trail_target(&view(follow), 0, behind, va.pos),
+        Some(trail[1])
+    );
+    // Out of its sight too, the trail's first point alone (the route's
+    // start) guides only a robot told to follow.
+    let start_only = Trailed {
+        snap: &snap,
+        trail: &trail[..1],
+        follow: &[],
+        shape: formation::shape::ShapeFrame::RING,
+    };
+    assert_eq!(model.trail_target(&start_only, 0, behind, va.pos), None);
     // Closing in clears it.
     robots[0] = Some(AgentState::at_rest([-4.0, -0.9]));
     let snap = SliceSnapshot {

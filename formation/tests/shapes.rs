@@ -48,15 +48,35 @@ fn a_corridor_longer_than_the_ring_is_passed_as_a_column() {
 }
 
 #[test]
-fn the_same_corridor_with_a_fixed_ring_stalls() {
-    // The contrast that makes the test above mean something: the paper's
-    // ring alone is held at the corridor by the walls.
-    let mut s = load("shapes/corridor.toml");
+fn a_fixed_ring_stalls_where_the_column_passes() {
+    // The contrast that makes the tests here mean something: in a corridor
+    // 0.5 m wide and 4 m long the paper's ring alone is held by the walls,
+    // while the adapting shape passes.
+    let text = std::fs::read_to_string(scenarios_dir().join("shapes/corridor_sweep.toml"))
+        .expect("reads")
+        .replace("gap = 0.7", "gap = 0.5");
+    let mut s = Scenario::from_toml(&text).expect("parses");
+    assert_arrived(&run(&s, "corridor_05"));
     s.formation.adapt = formation::shape::Adapt::Off;
-    let m = run(&s, "corridor_fixed");
+    let m = run(&s, "corridor_05_fixed");
     assert_eq!(m.stop_reason, "stalled", "{m:#?}");
     assert!(!m.reached_goal);
     assert!(m.shape.as_ref().expect("shape").changes.is_empty());
+}
+
+#[test]
+fn the_column_passes_the_shipped_corridor_sooner_than_the_ring() {
+    // 0.7 m wide: the ring gets through too (robots held at the mouth head
+    // for the agent), but the column does not wait for them.
+    let mut s = load("shapes/corridor.toml");
+    let column = run(&s, "corridor_column");
+    s.formation.adapt = formation::shape::Adapt::Off;
+    let ring = run(&s, "corridor_ring");
+    let (a, b) = (column.time_to_goal_s, ring.time_to_goal_s);
+    assert!(
+        a.zip(b).is_some_and(|(a, b)| a < b),
+        "column {a:?} s, ring {b:?} s"
+    );
 }
 
 #[test]

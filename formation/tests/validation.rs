@@ -416,7 +416,12 @@ fn force_bound_is_two_to_the_500() {
 fn every_shipped_scenario_is_within_the_physical_bounds() {
     let dir = common::scenarios_dir();
     let mut files = Vec::new();
-    for sub in [dir.clone(), dir.join("maps"), dir.join("stress")] {
+    for sub in [
+        dir.clone(),
+        dir.join("maps"),
+        dir.join("stress"),
+        dir.join("shapes"),
+    ] {
         for e in std::fs::read_dir(&sub).unwrap() {
             let p = e.unwrap().path();
             if p.extension().is_some_and(|x| x == "toml") {

@@ -132,6 +132,38 @@ impl Scenario {
 
     /// The FPF parameters, resolving `varsigma` + `radius` through the design map.
     pub fn fpf_params(&self) -> Result<FpfParams, FpfSpecError> {
+        let p = self.written_fpf_params()?;
+        Ok(match self.swarm_scale(&p) {
+            Some(k) => FpfParams {
+                s1: p.s1 / k,
+                s2: p.s2 / k,
+                gain: p.gain * k,
+                ..p
+            },
+            None => p,
+        })
+    }
+
+    /// How much the field is stretched so that the robots, spread evenly
+    /// on its ring, are `formation.spacing` apart (`None`: they are
+    /// already, or spacing is 0). Stretched by `k`, the field is
+    /// `k gain U_v(d / k)`: its ring is `k` times larger and its pull as
+    /// strong as the written field's, so a swarm too large for the ring
+    /// still forms a stable one. Not for a ring narrower than a robot.
+    pub fn swarm_scale(&self, p: &FpfParams) -> Option<f64> {
+        let spacing = self.formation.spacing_for(self.robots.radius);
+        let radius = crate::design_map::scaled_radius(p.kv, p.varsigma()).ok()? / p.s1;
+        // A ring narrower than a robot is a mistake to name, not a swarm to
+        // make room for (validation refuses it).
+        if !(radius >= 2.0 * self.robots.radius) {
+            return None;
+        }
+        let k = self.robots.count as f64 * spacing / (2.0 * std::f64::consts::PI * radius);
+        (k.is_finite() && k > 1.0).then_some(k)
+    }
+
+    /// The FPF as the file writes it, before [`Scenario::swarm_scale`].
+    fn written_fpf_params(&self) -> Result<FpfParams, FpfSpecError> {
         let f = &self.fpf;
         match (f.s1, f.s2, f.varsigma, f.radius) {
             (Some(s1), Some(s2), None, None) => Ok(FpfParams {
