@@ -155,7 +155,7 @@ impl Scenario {
         let radius = crate::design_map::scaled_radius(p.kv, p.varsigma()).ok()? / p.s1;
         // A ring narrower than a robot is a mistake to name, not a swarm to
         // make room for (validation refuses it).
-        if !(radius >= 2.0 * self.robots.radius) {
+        if radius.is_nan() || radius < 2.0 * self.robots.radius {
             return None;
         }
         let k = self.robots.count as f64 * spacing / (2.0 * std::f64::consts::PI * radius);
