@@ -343,7 +343,7 @@ impl Recorder {
         r.write_line(true, "tick,id,x,y,vx,vy");
         r.write_line(
             false,
-            "tick,t,members,min_robot_distance,min_obstacle_clearance,deviation",
+            "tick,t,members,min_robot_distance,min_obstacle_clearance,deviation,shape_along,shape_across,shape_cos,shape_sin",
         );
         r
     }
@@ -401,8 +401,10 @@ impl Recorder {
             deviation,
         };
         if written && self.ticks_csv.is_some() {
+            let [along, across] = shape.axes;
+            let [cos, sin] = shape.heading;
             let line = format!(
-                "{tick},{},{},{},{},{}",
+                "{tick},{},{},{},{},{},{along},{across},{cos},{sin}",
                 tick as f64 * model.dt,
                 summary.members,
                 min_rr,

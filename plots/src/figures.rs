@@ -559,6 +559,7 @@ impl Figure for Passage<'_> {
         let mut entries = Vec::new();
         for (m, &k) in self.moments.iter().enumerate() {
             let col = MOMENT_COLOURS[m];
+            draw_shape(plot, run, k, col)?;
             let poly = run.polygon(k);
             if poly.len() >= 2 {
                 let mut closed: Vec<(f64, f64)> = poly.iter().map(|&v| p(v)).collect();
@@ -622,6 +623,30 @@ impl Figure for Passage<'_> {
         entries.extend(draw::obstacle_legend(&run.model.obstacles));
         draw::legend(&panel, &entries)
     }
+}
+
+/// The shape in force at trace index `k`: the curve its robots settle on
+/// (the equilibrium ring of the members, scaled by the shape's axes),
+/// dashed, round the virtual agent.
+fn draw_shape<DB: DrawingBackend>(
+    plot: &DrawingArea<DB, Xy>,
+    run: &Run,
+    k: usize,
+    col: RGBColor,
+) -> DrawResult<DB> {
+    let Some(shape) = run.shape_at(k) else {
+        return Ok(());
+    };
+    let members = run.robots[k].iter().flatten().count();
+    if members == 0 {
+        return Ok(());
+    }
+    let ring = run.model.equilibrium_radius(members);
+    let va = run.va[k].pos;
+    let curve: Vec<(f64, f64)> = (0..=96)
+        .map(|j| p(va + shape.place(ring, std::f64::consts::TAU * j as f64 / 96.0)))
+        .collect();
+    draw::dashed(plot, (curve, 4, 4, col.mix(0.7).stroke_width(1)))
 }
 
 /// A time-series chart's common frame.

@@ -2,6 +2,7 @@
 
 use crate::PlotError;
 use formation::dynamics::{AgentState, Model, SliceSnapshot};
+use formation::shape::ShapeFrame;
 use formation::Scenario;
 use nalgebra::Vector2;
 use std::path::{Path, PathBuf};
@@ -15,6 +16,8 @@ pub(crate) struct TickRow {
     pub min_robot_distance: f64,
     pub min_obstacle_clearance: f64,
     pub deviation: f64,
+    /// The shape in force (the ring for runs written before it was there).
+    pub shape: ShapeFrame,
 }
 
 /// A robot that vanished from the trace: last seen at `tick`, at `pos`.
@@ -219,6 +222,16 @@ pub(crate) struct Run {
     pub stall: Option<Stall>,
 }
 
+impl Run {
+    /// The shape in force at trace index `k` (from `ticks.csv`'s row of
+    /// the same tick), if the row is there.
+    pub(crate) fn shape_at(&self, k: usize) -> Option<ShapeFrame> {
+        let tick = *self.ticks.get(k)?;
+        let i = self.rows.binary_search_by_key(&tick, |r| r.tick).ok()?;
+        Some(self.rows[i].shape)
+    }
+}
+
 fn read(path: &Path) -> Result<String, PlotError> {
     std::fs::read_to_string(path).map_err(|source| PlotError::Read {
         path: path.to_owned(),
@@ -301,11 +314,31 @@ pub(crate) fn read_ticks(path: &Path, unfinished: bool) -> Result<Vec<TickRow>, 
         "min_obstacle_clearance",
         "deviation",
     ];
-    let (idx, lines) = columns(path, &text, &names)?;
+    let shape_names = ["shape_along", "shape_across", "shape_cos", "shape_sin"];
+    let has_shape = text
+        .lines()
+        .next()
+        .is_some_and(|h| h.split(',').any(|c| c.trim() == shape_names[0]));
+    let (idx, lines) = if has_shape {
+        let all: Vec<&str> = names.iter().chain(&shape_names).copied().collect();
+        columns(path, &text, &all)?
+    } else {
+        columns(path, &text, &names)?
+    };
     let mut out = Vec::new();
     for (line, l) in lines {
         let f: Vec<&str> = l.split(',').collect();
+        let shape = if has_shape {
+            let v = |k: usize| field::<f64>(path, line, &f, idx[6 + k], shape_names[k]);
+            ShapeFrame {
+                axes: [v(0)?, v(1)?],
+                heading: [v(2)?, v(3)?],
+            }
+        } else {
+            ShapeFrame::RING
+        };
         out.push(TickRow {
+            shape,
             tick: field(path, line, &f, idx[0], names[0])?,
             t: field(path, line, &f, idx[1], names[1])?,
             members: field(path, line, &f, idx[2], names[2])?,
@@ -538,7 +571,86 @@ impl Run {
     /// The five moments I..V, as indices into [`Run::ticks`].
     pub(crate) fn moments(&self) -> [usize; 5] {
         let (t, d): (Vec<u64>, Vec<f64>) = self.rows.iter().map(|r| (r.tick, r.deviation)).unzip();
-        crate::five_moments(&t, &d).map(|tick| self.index_of(tick))
+        let by_deviation = crate::five_moments(&t, &d).map(|tick| self.index_of(tick));
+        match self.narrow_stretch() {
+            // The deformation peaked before the formation reached the
+            // route's narrow place (in the assembly): the moments are the
+            // agent's way through that place instead.
+            Some((from, to)) if self.along(by_deviation[2]) < from => {
+                self.moments_through(from, to).unwrap_or(by_deviation)
+            }
+            _ => by_deviation,
+        }
+    }
+
+    /// The narrowest stretch of the first route (`metrics.json`
+    /// `shape.stretches`), as `[from, to]` metres along it.
+    fn narrow_stretch(&self) -> Option<(f64, f64)> {
+        let list = self.metrics.get("shape")?.get("stretches")?.as_array()?;
+        let narrowest = list.iter().min_by(|a, b| {
+            let c = |v: &serde_json::Value| v.get("clearance").and_then(|c| c.as_f64());
+            c(a).unwrap_or(f64::INFINITY)
+                .total_cmp(&c(b).unwrap_or(f64::INFINITY))
+        })?;
+        Some((
+            narrowest.get("from")?.as_f64()?,
+            narrowest.get("to")?.as_f64()?,
+        ))
+    }
+
+    /// How far along the first route (m) the agent is at trace index `k`
+    /// (of its nearest point; 0 without a route).
+    fn along(&self, k: usize) -> f64 {
+        let (Some(route), Some(va)) = (&self.route, self.va.get(k)) else {
+            return 0.0;
+        };
+        let (mut best, mut at, mut run) = (f64::INFINITY, 0.0, 0.0);
+        for w in route.waypoints.windows(2) {
+            let ab = w[1] - w[0];
+            let len = ab.norm();
+            let t = if len > 0.0 {
+                ((va.pos - w[0]).dot(&ab) / (len * len)).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let d = (w[0] + ab * t - va.pos).norm();
+            if d < best {
+                (best, at) = (d, run + t * len);
+            }
+            run += len;
+        }
+        at
+    }
+
+    /// I..V as the agent goes through the stretch `[from, to]`: I the
+    /// least deformed tick between the agent setting off and II; II when
+    /// the formation's front reaches the stretch; III half way; IV at its
+    /// end; V once the shape is the first tick's again and its deviation
+    /// back to I's (or the last tick). `None` if the agent never reaches
+    /// `to`.
+    fn moments_through(&self, from: f64, to: f64) -> Option<[usize; 5]> {
+        let n = self.ticks.len();
+        let ring = self.model.equilibrium_radius(self.scenario.robots.count);
+        let first = |s: f64, after: usize| (after..n).find(|&k| self.along(k) >= s);
+        let row = |k: usize| {
+            let tick = self.ticks.get(k)?;
+            let i = self.rows.binary_search_by_key(tick, |r| r.tick).ok()?;
+            self.rows.get(i)
+        };
+        let dev = |k: usize| row(k).map_or(f64::INFINITY, |r| r.deviation);
+        let off = first(1e-3, 0)?;
+        let two = first(from - ring, off + 1)?;
+        let three = first(0.5 * (from + to), two + 1)?;
+        let four = first(to, three + 1)?;
+        let one = (off..two)
+            .min_by(|&a, &b| dev(a).total_cmp(&dev(b)))
+            .unwrap_or(off);
+        let calm = dev(one).max(self.scenario.stop.settle_deviation);
+        let user = row(0).map(|r| r.shape);
+        let five = (four + 1..n)
+            .find(|&k| row(k).map(|r| r.shape) == user && dev(k) <= calm)
+            .unwrap_or(n - 1);
+        (one < two && five > four).then_some([one, two, three, four, five])
     }
 
     /// Failures reported by a multi-process run (`metrics.json`

@@ -272,6 +272,7 @@ fn figures_script_renders_every_shipped_figure() {
         "narrow_passage_forces.png",
         "self_organize_5.png",
         "self_organize_10.png",
+        "corridor.png",
         "design_map.png",
     ] {
         let bytes = std::fs::read(figs.join(f)).unwrap_or_else(|e| panic!("{f}: {e}\n{r}"));
