@@ -166,6 +166,10 @@ impl AgentPlanner {
             p.trail.push(*start);
         }
         p.set_route(model, route);
+        let obstacles = &model.obstacles;
+        p.shape.fit_goal(model.va.goal, |q| {
+            crate::obstacle::min_clearance(obstacles, q)
+        });
         p
     }
 

@@ -302,6 +302,8 @@ pub struct ShapeMetrics {
     /// The narrow stretches of the first route where the shape changes:
     /// `[from, to]` (m along the route) with the free half-width there.
     pub stretches: Vec<Stretch>,
+    /// The shape fitted at the goal, where the user's does not fit there.
+    pub goal_fit: Option<GoalFit>,
 }
 
 /// A stretch of the route narrower than the formation.
@@ -348,7 +350,131 @@ pub struct ShapeSettings {
     pub squeezes_short_gaps: bool,
     /// The user's shape's name for metrics.
     pub name: &'static str,
+    /// How far (m) a place on the shape must stay from every obstacle for
+    /// the robot there to settle: beyond it a wall's push is below the
+    /// FPF's pull back to the place at half the settle deviation.
+    pub settle_clearance: f64,
+    /// The smallest spacing (m) of robots spread along a fitted shape.
+    pub spacing: f64,
+    /// The robots in the formation.
+    pub robots: usize,
 }
+
+/// The shape fitted at the goal where the user's does not fit there.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GoalFit {
+    /// Its axes `[along, across]`.
+    pub axes: [f64; 2],
+    /// Its heading (radians), or `None`: the direction of arrival.
+    pub heading: Option<f64>,
+    /// How it differs from the user's shape.
+    pub how: String,
+}
+
+/// Why no shape fits at the goal.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NoFit {
+    /// The smallest clearance (m) of the best shape tried.
+    pub clearance: f64,
+    /// The clearance (m) a place needs.
+    pub needed: f64,
+}
+
+impl ShapeSettings {
+    /// Whether the shape `axes` at heading `angle` round `goal` keeps every
+    /// place `settle_clearance` from the obstacles (`clearance(p)`) and its
+    /// robots `spacing` apart; the smallest clearance of its places.
+    fn fits(
+        &self,
+        goal: Vector2<f64>,
+        axes: [f64; 2],
+        angle: f64,
+        clearance: &impl Fn(Vector2<f64>) -> f64,
+    ) -> (bool, f64) {
+        let frame = ShapeFrame {
+            axes,
+            heading: [libm::cos(angle), libm::sin(angle)],
+        };
+        let perimeter = self.ring * ellipse_perimeter(axes[0], axes[1]);
+        let roomy = perimeter >= self.spacing * self.robots as f64;
+        let worst = (0..FIT_SAMPLES)
+            .map(|j| {
+                let t = std::f64::consts::TAU * j as f64 / FIT_SAMPLES as f64;
+                clearance(goal + frame.place(self.ring, t))
+            })
+            .fold(f64::INFINITY, f64::min);
+        (roomy && worst >= self.settle_clearance, worst)
+    }
+
+    /// The shape the formation takes at `goal`, arriving at heading
+    /// `arrival`: `Ok(None)` when the user's shape fits; else the largest
+    /// (by area) that fits, turned, flattened or shrunk, nearest the
+    /// arrival heading among equals; `Err` when none fits.
+    pub fn fit_at_goal(
+        &self,
+        goal: Vector2<f64>,
+        arrival: f64,
+        clearance: impl Fn(Vector2<f64>) -> f64,
+    ) -> Result<Option<GoalFit>, NoFit> {
+        let base = self.base;
+        let heading0 = self.heading.unwrap_or(arrival);
+        let (fits, worst) = self.fits(goal, base, heading0, &clearance);
+        if fits {
+            return Ok(None);
+        }
+        let mut tried = Vec::new();
+        for shrink in (0..15).map(|k| 1.0 - 0.05 * k as f64) {
+            for flat in (0..9).map(|k| 1.0 - 0.1 * k as f64) {
+                let axes = [base[0] * shrink, base[1] * shrink * flat];
+                let round = axes[0] == axes[1];
+                for turn in 0..if round { 1 } else { 12 } {
+                    // 0, +15, -15, +30, ... degrees from the arrival heading.
+                    let k = (turn + 1) / 2;
+                    let sign = if turn % 2 == 1 { 1.0 } else { -1.0 };
+                    let delta = sign * (15.0 * k as f64).to_radians();
+                    tried.push((axes, delta, heading0 + delta));
+                }
+            }
+        }
+        tried.sort_by(|a, b| {
+            (b.0[0] * b.0[1])
+                .total_cmp(&(a.0[0] * a.0[1]))
+                .then(a.1.abs().total_cmp(&b.1.abs()))
+        });
+        let mut best = worst;
+        for (axes, delta, angle) in tried {
+            let (fits, w) = self.fits(goal, axes, angle, &clearance);
+            best = best.max(w);
+            if fits {
+                let mut how = Vec::new();
+                if axes[0] < base[0] {
+                    how.push(format!("shrunk to {:.2}", axes[0] / base[0]));
+                }
+                if axes[1] / axes[0] < base[1] / base[0] {
+                    how.push(format!(
+                        "flattened to {:.2}",
+                        (axes[1] / axes[0]) / (base[1] / base[0])
+                    ));
+                }
+                if delta != 0.0 {
+                    how.push(format!("turned {:+.0} degrees", delta.to_degrees()));
+                }
+                return Ok(Some(GoalFit {
+                    axes,
+                    heading: (axes[0] != axes[1]).then_some(angle),
+                    how: how.join(", "),
+                }));
+            }
+        }
+        Err(NoFit {
+            clearance: best,
+            needed: self.settle_clearance,
+        })
+    }
+}
+
+/// Places sampled on a shape when it is fitted at the goal.
+const FIT_SAMPLES: usize = 48;
 
 /// Sample spacing (m) of the route's clearance profile.
 const PROFILE_STEP: f64 = 0.05;
@@ -373,6 +499,7 @@ pub struct ShapePlanner {
     started: bool,
     route: Vec<Vector2<f64>>,
     stretches: Vec<Stretch>,
+    goal_fit: Option<GoalFit>,
     metrics: ShapeMetrics,
 }
 
@@ -398,7 +525,24 @@ impl ShapePlanner {
             settings,
             route: Vec::new(),
             stretches: Vec::new(),
+            goal_fit: None,
         }
+    }
+
+    /// Fits the shape at the goal (see [`ShapeSettings::fit_at_goal`]),
+    /// for the last stretch of the way; a shape that fits nowhere is left
+    /// as it is (validation refuses such a goal before a run).
+    pub fn fit_goal(&mut self, goal: Vector2<f64>, clearance: impl Fn(Vector2<f64>) -> f64) {
+        if !self.settings.adapt {
+            return;
+        }
+        let arrival = arrival_heading(&self.route, goal);
+        self.goal_fit = self
+            .settings
+            .fit_at_goal(goal, arrival, clearance)
+            .ok()
+            .flatten();
+        self.metrics.goal_fit = self.goal_fit.clone();
     }
 
     /// The shape in force now.
@@ -447,19 +591,30 @@ impl ShapePlanner {
     pub fn step(&mut self, tick: u64, pos: Vector2<f64>, vel: Vector2<f64>, goal: Vector2<f64>) {
         let s = &self.settings;
         let (along, dir) = locate(&self.route, pos, s.ring);
-        let wanted = s.heading.unwrap_or_else(|| match dir {
-            Some(d) => libm::atan2(d.y, d.x),
-            None if vel.norm() > 1e-3 => libm::atan2(vel.y, vel.x),
-            None if (goal - pos).norm() > 1e-9 => libm::atan2(goal.y - pos.y, goal.x - pos.x),
-            None => self.angle,
-        });
+        let near_goal = self.near_goal(pos, goal, along);
+        let fitted = self.goal_fit.as_ref().filter(|_| near_goal);
+        let wanted = fitted
+            .and_then(|f| f.heading)
+            .or(s.heading)
+            .unwrap_or_else(|| match dir {
+                Some(d) => libm::atan2(d.y, d.x),
+                None if vel.norm() > 1e-3 => libm::atan2(vel.y, vel.x),
+                None if (goal - pos).norm() > 1e-9 => libm::atan2(goal.y - pos.y, goal.x - pos.x),
+                None => self.angle,
+            });
         self.angle = if self.started {
             turn_towards(self.angle, wanted, s.turn_per_tick)
         } else {
             wanted
         };
         self.started = true;
-        let (target, reason) = self.target_axes(along);
+        let (target, reason) = match fitted {
+            Some(f) => (
+                f.axes,
+                format!("the user's shape does not fit at the goal: {}", f.how),
+            ),
+            None => self.target_axes(along),
+        };
         if target != self.target {
             self.target = target;
             self.metrics.changes.push(ShapeChange {
@@ -481,6 +636,17 @@ impl ShapePlanner {
             self.metrics.ticks_changed += 1;
         }
         self.metrics.min_across = self.metrics.min_across.min(axes[1]);
+    }
+
+    /// Whether the agent at `pos` (`along` metres down its route) is within
+    /// the planner's look-ahead of the goal.
+    fn near_goal(&self, pos: Vector2<f64>, goal: Vector2<f64>, along: Option<f64>) -> bool {
+        let total: f64 = self.route.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+        let left = match along {
+            Some(s) => total - s,
+            None => (goal - pos).norm(),
+        };
+        left <= self.settings.look_ahead
     }
 
     /// The axes wanted with the agent `along` metres down its route: the
@@ -506,6 +672,20 @@ impl ShapePlanner {
                     ),
                 )
             })
+    }
+}
+
+/// The heading (radians) of the route's last leg, or +x.
+fn arrival_heading(route: &[Vector2<f64>], goal: Vector2<f64>) -> f64 {
+    let d = match route {
+        [.., a, b] => b - a,
+        [a] => goal - a,
+        [] => Vector2::zeros(),
+    };
+    if d.norm() > 0.0 {
+        libm::atan2(d.y, d.x)
+    } else {
+        0.0
     }
 }
 
@@ -764,6 +944,9 @@ mod tests {
             look_ahead: 2.0,
             squeezes_short_gaps: true,
             name: "ring",
+            settle_clearance: 0.6,
+            spacing: 0.2,
+            robots: 5,
         }
     }
 

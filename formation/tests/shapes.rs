@@ -129,3 +129,51 @@ fn bad_formation_fields_are_named() {
     let e = Scenario::from_toml(&unknown).expect_err("unknown field");
     assert!(e.to_string().contains("wobble"), "{e}");
 }
+
+#[test]
+fn a_goal_in_a_corner_gets_a_shape_that_fits_and_settles() {
+    let mut s = load("shapes/goal_corner.toml");
+    let m = run(&s, "goal_corner");
+    assert_arrived(&m);
+    let fit = m
+        .shape
+        .as_ref()
+        .and_then(|sh| sh.goal_fit.clone())
+        .expect("fitted");
+    assert!(fit.axes[0] < 1.0 && fit.axes[1] < 1.0, "{fit:?}");
+    assert_eq!(m.formation.final_shape_axes, fit.axes);
+    // The places keep the settle clearance from both walls.
+    assert!(m.min_obstacle_clearance.expect("obstacles") > 0.6, "{m:#?}");
+    // The paper's ring at the same goal reaches it but never settles: the
+    // walls hold two robots off their places.
+    s.formation.adapt = formation::shape::Adapt::Off;
+    s.max_ticks = 12000;
+    let fixed = run(&s, "goal_corner_fixed");
+    assert!(fixed.reached_goal);
+    assert_eq!(fixed.stop_reason, "max_ticks", "{fixed:#?}");
+}
+
+#[test]
+fn a_goal_where_no_shape_fits_is_refused_naming_the_obstacle() {
+    let text = std::fs::read_to_string(scenarios_dir().join("shapes/goal_corner.toml"))
+        .expect("reads")
+        .replace("goal = [4.7, 1.3]", "goal = [5.5, 0.5]");
+    let s = Scenario::from_toml(&text).expect("parses");
+    let issues = s.validate().expect_err("refused");
+    let i = issues
+        .0
+        .iter()
+        .find(|i| i.path == "virtual_agent.goal")
+        .expect("on the goal");
+    assert!(i.message.contains("fits at the goal in no shape"), "{i:?}");
+    assert!(i.message.contains("obstacles["), "{i:?}");
+    // With a fixed shape the same goal is the user's to choose.
+    let fixed = text.replace(
+        "[[obstacles]]\ntype = \"polygon\"\nvertices = [[-2.0",
+        "[formation]\nadapt = \"off\"\n\n[[obstacles]]\ntype = \"polygon\"\nvertices = [[-2.0",
+    );
+    assert!(Scenario::from_toml(&fixed)
+        .expect("parses")
+        .validate()
+        .is_ok());
+}

@@ -17,7 +17,7 @@
 
 use crate::messages::{
     cloud_msg, encode, log_msg, log_time, obstacles_msg, outline_points, pose_msg, route_msg,
-    Level, TickMetrics,
+    shape_msg, Level, TickMetrics,
 };
 use crate::run::Run;
 use crate::PlotError;
@@ -106,6 +106,10 @@ impl Log {
 ///   spheres at its gates) in the entity `route`, at log time 0, and again
 ///   at each replan's tick with the route then in force (the same entity
 ///   id, so each message replaces the previous route);
+/// - `/shape` (`foxglove.SceneUpdate`, entity `shape`): the curve of the
+///   shape in force (the members' equilibrium ring scaled by its axes,
+///   turned by its heading) round the virtual agent, at the first trace
+///   row, every 10th and whenever the shape changes;
 /// - `/events` (`foxglove.Log`): robots that vanish from the trace, the
 ///   failures a multi-process run reports in `metrics.json` and a stall
 ///   (level ERROR), and each replan (level WARNING: "replanned at tick N:
@@ -132,8 +136,10 @@ pub fn write_mcap(out_dir: &Path) -> Result<PathBuf, PlotError> {
     log.write(ch.obstacle_pts, first_ns, &encode(&outline))?;
     let mut rows = run.rows.iter().peekable();
     let mut present: Vec<[f64; 2]> = Vec::with_capacity(run.slots());
+    let mut last_shape = None;
     for (k, &tick) in run.ticks.iter().enumerate() {
         write_poses(&mut log, &ch, &run, k, &mut present)?;
+        write_shape(&mut log, &ch, &run, k, &mut last_shape)?;
         while let Some(row) = rows.next_if(|row| row.tick <= tick) {
             let rns = log_time(row.tick, dt);
             log.write(ch.metrics, rns, &metrics_msg(rns, row))?;
@@ -220,6 +226,7 @@ struct Channels {
     events: u16,
     /// Only when the run has a route.
     route: Option<u16>,
+    shape: u16,
 }
 
 impl Channels {
@@ -246,6 +253,7 @@ impl Channels {
                 Some(_) => Some(log.channel(scene_s, "/route")?),
                 None => None,
             },
+            shape: log.channel(scene_s, "/shape")?,
         })
     }
 }
@@ -307,6 +315,39 @@ fn write_poses(
     }
     log.write(ch.robots_pts, ns, &encode(&cloud_msg(ns, present)))
 }
+
+/// The shape in force round the virtual agent at trace row `k`: at the
+/// first row, every [`SHAPE_EVERY`]-th, and whenever it changes (the
+/// entity is replaced each time).
+fn write_shape(
+    log: &mut Log,
+    ch: &Channels,
+    run: &Run,
+    k: usize,
+    last: &mut Option<formation::shape::ShapeFrame>,
+) -> Result<(), PlotError> {
+    let Some(shape) = run.shape_at(k) else {
+        return Ok(());
+    };
+    if !k.is_multiple_of(SHAPE_EVERY) && *last == Some(shape) {
+        return Ok(());
+    }
+    *last = Some(shape);
+    let members = run.robots[k].iter().flatten().count().max(1);
+    let ring = run.model.equilibrium_radius(members);
+    let va = run.va[k].pos;
+    let curve: Vec<[f64; 2]> = (0..64)
+        .map(|j| {
+            let q = va + shape.place(ring, std::f64::consts::TAU * j as f64 / 64.0);
+            [q.x, q.y]
+        })
+        .collect();
+    let ns = log_time(run.ticks[k], run.dt);
+    log.write(ch.shape, ns, &encode(&shape_msg(ns, &curve)))
+}
+
+/// `/shape` follows the moving agent every this many trace rows.
+const SHAPE_EVERY: usize = 10;
 
 /// The route at log time 0 (written now), then the routes in force after
 /// each replan (a failed replan keeps the old one), each replacing the

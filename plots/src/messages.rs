@@ -228,6 +228,22 @@ pub(crate) fn route_msg(ns: u64, waypoints: &[[f64; 2]], gates: &[[f64; 2]]) -> 
     }
 }
 
+/// `foxglove.SceneUpdate` with the shape entity: the curve the robots
+/// settle on (`curve`, closed), a dashed-looking thin purple loop.
+pub(crate) fn shape_msg(ns: u64, curve: &[[f64; 2]]) -> SceneUpdate {
+    let purple = color(0.58, 0.40, 0.74, 1.0);
+    let mut e = entity(ns, SHAPE_ENTITY.to_owned());
+    e.lines
+        .push(line(line_primitive::Type::LineLoop, curve, 0.015, purple));
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![e],
+    }
+}
+
+/// The entity id of the shape in force in `/shape`.
+pub(crate) const SHAPE_ENTITY: &str = "shape";
+
 /// The level of a `foxglove.Log` message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Level {

@@ -584,6 +584,7 @@ fn mcap_round_trip() {
         "/points/robots".to_owned(),
         "/points/virtual_agent".to_owned(),
         "/points/obstacles".to_owned(),
+        "/shape".to_owned(),
     ];
     want.extend((0..5).map(|r| format!("/robot/{r}/pose")));
     want.sort();
@@ -595,6 +596,7 @@ fn mcap_round_trip() {
     assert_eq!(topics["/obstacles"].0, "foxglove.SceneUpdate");
     assert_eq!(topics["/events"].0, "foxglove.Log");
     assert_eq!(topics["/metrics"].0, "formation.TickMetrics");
+    assert_eq!(topics["/shape"].0, "foxglove.SceneUpdate");
     assert!(topics.values().all(|(_, enc)| enc == "protobuf"));
 
     // The trace, to compare positions with.
@@ -618,7 +620,11 @@ fn mcap_round_trip() {
         let topic = m.channel.topic.clone();
         let n = *count.get(&topic).unwrap_or(&0);
         let b = &m.data[..];
-        if topic != "/obstacles" && topic != "/events" {
+        if topic == "/shape" {
+            // The ring here never changes: every 10th tick.
+            assert_eq!(m.log_time, n * 100_000_000, "{topic} message {n}");
+            assert_eq!(stamp_ns(sub(sub(b, 2), 1)), m.log_time, "{topic} timestamp");
+        } else if topic != "/obstacles" && topic != "/events" {
             // The n-th message of a per-tick topic is tick n (and
             // `/points/obstacles` is at tick 0).
             assert_eq!(m.log_time, n * 10_000_000, "{topic} message {n}");
@@ -701,17 +707,18 @@ fn mcap_round_trip() {
     assert_eq!(count["/points/robots"], ticks);
     assert_eq!(count["/points/virtual_agent"], ticks);
     assert_eq!(count["/metrics"], ticks);
+    assert_eq!(count["/shape"], ticks.div_ceil(10), "the shape every 10th tick");
     assert_eq!(count["/obstacles"], 1);
     assert_eq!(count["/points/obstacles"], 1);
     assert_eq!(count.get("/events"), None, "no failures in a reference run");
     assert_eq!(last["/virtual_agent/pose"], 3_000_000_000);
     let stats = summary.stats.expect("statistics");
-    assert_eq!(stats.message_count, 9 * ticks + 2);
+    assert_eq!(stats.message_count, 9 * ticks + 2 + ticks.div_ceil(10));
     // Every message decodes against its channel's schema.
     let decoded = decode_all(&data);
     assert_eq!(
         decoded.values().map(Vec::len).sum::<usize>() as u64,
-        9 * ticks + 2
+        9 * ticks + 2 + ticks.div_ceil(10)
     );
 }
 

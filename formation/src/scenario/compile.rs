@@ -181,6 +181,7 @@ impl Scenario {
             // The formation's front, plus what the agent covers while an
             // axis changes all the way.
             look_ahead: along + self.robots.radius + self.virtual_agent.max_speed / f.morph_rate,
+            settle_clearance: settle_clearance(model, self.stop.settle_deviation),
             ..self.shape_settings_without_route()
         }
     }
@@ -205,6 +206,9 @@ impl Scenario {
                 ShapeKind::Ring => "ring",
                 ShapeKind::Ellipse => "ellipse",
             },
+            settle_clearance: 0.0,
+            spacing: f.spacing_for(self.robots.radius),
+            robots: self.robots.count,
         }
     }
 
@@ -244,6 +248,24 @@ fn pull_clearance(model: &Model, pull: f64) -> f64 {
         .rev()
         .map(|k| span * k as f64 / n as f64)
         .find(|&d| rep.in_range(d) && rep.magnitude(d) > pull)
+        .map_or(0.0, |d| d + span / n as f64)
+}
+
+/// How far from a wall a robot's place must be for it to settle there:
+/// where the wall's push falls below the FPF's pull back to the ring at
+/// half the settle deviation (its slope at the design radius times that
+/// distance), sampled over the repulsion's working range.
+fn settle_clearance(model: &Model, settle_deviation: f64) -> f64 {
+    let (r, h) = (model.design_radius, 1e-4 * model.design_radius);
+    let slope = (model.fpf.radial_force(r - h) - model.fpf.radial_force(r + h)) / (2.0 * h);
+    let push = slope * 0.5 * settle_deviation;
+    let rep = &model.obstacle_repulsion;
+    let span = 20.0 / rep.s;
+    let n = 4000;
+    (0..=n)
+        .rev()
+        .map(|k| span * k as f64 / n as f64)
+        .find(|&d| rep.in_range(d) && rep.magnitude(d) > push)
         .map_or(0.0, |d| d + span / n as f64)
 }
 

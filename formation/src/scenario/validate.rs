@@ -59,11 +59,50 @@ impl Scenario {
         }
         let model = self.compile_model()?;
         let route = self.plan_route(&model).map_err(|e| Issues(vec![e]))?;
+        if let Some(issue) = self.goal_fit_issue(&model, route.as_ref()) {
+            return Err(Issues(vec![issue]));
+        }
         Ok(Checked {
             model,
             route,
             starts,
         })
+    }
+
+    /// With the shape adapting and a run that stops once settled: the goal
+    /// where the formation fits in no shape (turned, flattened or shrunk),
+    /// so that it could never settle there, named with the obstacle
+    /// nearest to it.
+    fn goal_fit_issue(
+        &self,
+        model: &crate::dynamics::Model,
+        route: Option<&crate::route::Route>,
+    ) -> Option<Issue> {
+        if !model.shape.adapt || !self.stop.when_settled || model.obstacles.is_empty() {
+            return None;
+        }
+        let goal = model.va.goal;
+        let arrival = route
+            .and_then(|r| match r.waypoints.as_slice() {
+                [.., a, b] => Some(libm::atan2(b.y - a.y, b.x - a.x)),
+                _ => None,
+            })
+            .unwrap_or(0.0);
+        let clearance = |q| crate::obstacle::min_clearance(&model.obstacles, q);
+        let no = model.shape.fit_at_goal(goal, arrival, clearance).err()?;
+        let (k, c) = model
+            .obstacles
+            .iter()
+            .map(|o| o.nearest(goal).clearance())
+            .enumerate()
+            .min_by(|a, b| a.1.total_cmp(&b.1))?;
+        Some(Issue::new(
+            "virtual_agent.goal",
+            format!(
+                "the formation fits at the goal in no shape: obstacles[{k}] is {c:.3} m from it, and every shape tried (the user's, turned, flattened, shrunk to 0.3) puts a robot's place within {:.3} m of an obstacle (the best {:.3} m), where the wall's push keeps it from settling; move the goal away from obstacles[{k}], or set formation.adapt = \"off\" to keep the shape and not settle",
+                no.needed, no.clearance
+            ),
+        ))
     }
 
     /// Every problem [`Scenario::validate`] finds except those of the start
