@@ -707,7 +707,11 @@ fn mcap_round_trip() {
     assert_eq!(count["/points/robots"], ticks);
     assert_eq!(count["/points/virtual_agent"], ticks);
     assert_eq!(count["/metrics"], ticks);
-    assert_eq!(count["/shape"], ticks.div_ceil(10), "the shape every 10th tick");
+    assert_eq!(
+        count["/shape"],
+        ticks.div_ceil(10),
+        "the shape every 10th tick"
+    );
     assert_eq!(count["/obstacles"], 1);
     assert_eq!(count["/points/obstacles"], 1);
     assert_eq!(count.get("/events"), None, "no failures in a reference run");
