@@ -292,6 +292,9 @@ pub struct Model {
     /// process that never follows the trail never pays the 4000-point scan,
     /// most of its model build.
     pub(crate) guide: Option<std::sync::OnceLock<f64>>,
+    /// Where the FPF's pull peaks ([`FpfParams::peak_distance`]), found on
+    /// the first step with a shape other than the ring.
+    pub(crate) fpf_peak: std::sync::OnceLock<f64>,
     /// The route planner's settings.
     pub route: crate::route::RouteSettings,
     /// The shape planner's settings (only the virtual agent's planner
@@ -379,7 +382,9 @@ impl Model {
         let target = self.trail_target(snap, i, q, va.pos);
         let fpf = match target {
             Some(t) => self.guide_force(q, t),
-            None => snap.shape().force(&self.fpf, q, va.pos),
+            None => snap.shape().force(&self.fpf, q, va.pos, || {
+                *self.fpf_peak.get_or_init(|| self.fpf.peak_distance())
+            }),
         };
         let mut robots = Vector2::zeros();
         for j in peers {

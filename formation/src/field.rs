@@ -169,6 +169,27 @@ impl FpfParams {
         best
     }
 
+    /// Where (m) the inward pull is strongest, by golden-section search
+    /// over `[0, 10 / s1]`: the pull is negative inside the ring, rises
+    /// from it to one peak and falls beyond. 80 evaluations, not the 4000
+    /// of [`FpfParams::peak_pull`]: cheap enough for every robot process.
+    pub fn peak_distance(&self) -> f64 {
+        let pull = |d: f64| -self.radial_force(d);
+        let g = 0.5 * (5f64.sqrt() - 1.0);
+        let (mut a, mut b) = (0.0, 10.0 / self.s1);
+        let (mut c, mut d) = (b - g * (b - a), a + g * (b - a));
+        for _ in 0..80 {
+            if pull(c) > pull(d) {
+                b = d;
+            } else {
+                a = c;
+            }
+            c = b - g * (b - a);
+            d = a + g * (b - a);
+        }
+        0.5 * (a + b)
+    }
+
     /// The distance beyond the ring at which the inward pull has decayed to
     /// `fraction` of its peak: robots starting farther out are effectively
     /// lost (the pull decays like `exp(-2 s1 d)`).

@@ -72,8 +72,20 @@ impl ShapeFrame {
 
     /// The FPF force on a robot at `q` from a virtual agent at `qv`, for
     /// this shape: the negative gradient of `gain() * fpf.gain * U_v(d')`.
+    ///
+    /// Beyond `peak` (the scaled distance of the FPF's strongest pull,
+    /// [`FpfParams::peak_distance`], asked for only here) the pull stays at
+    /// its peak: a flattened shape's field reaches `across` times as far
+    /// across as the ring's, and without this a robot pushed a metre to
+    /// the side of a column was lost to it (20 robots, 0.62 m corridor).
     #[inline]
-    pub fn force(&self, fpf: &FpfParams, q: Vector2<f64>, qv: Vector2<f64>) -> Vector2<f64> {
+    pub fn force(
+        &self,
+        fpf: &FpfParams,
+        q: Vector2<f64>,
+        qv: Vector2<f64>,
+        peak: impl FnOnce() -> f64,
+    ) -> Vector2<f64> {
         if self.is_ring() {
             return fpf.force(q, qv);
         }
@@ -82,7 +94,7 @@ impl ShapeFrame {
         if d == 0.0 {
             return Vector2::zeros();
         }
-        let f = fpf.radial_force(d) / d * self.gain();
+        let f = fpf.radial_force(d.min(peak())) / d * self.gain();
         let (fu, fw) = (f * us / self.axes[0], f * ws / self.axes[1]);
         let [c, s] = self.heading;
         Vector2::new(c * fu - s * fw, s * fu + c * fw)
@@ -313,6 +325,12 @@ pub struct Stretch {
     pub from: f64,
     /// Where it ends (m along the route).
     pub to: f64,
+    /// Where its narrow part ends (m along the route): once the
+    /// formation's tail is past it, the shape comes back. (Its end `to`,
+    /// where the clearance reaches the formation's, may lie beyond a goal
+    /// just after a corridor, and a column waiting there for its tail to
+    /// pass it never came back.)
+    pub narrow_to: f64,
     /// The smallest clearance along it (m): the free half-width.
     pub clearance: f64,
     /// Over how long (m) the route stays within 15 % of that narrowest
@@ -659,7 +677,7 @@ impl ShapePlanner {
         let (lo, hi) = (s - behind, s + self.settings.look_ahead);
         self.stretches
             .iter()
-            .filter(|st| st.to >= lo && st.from <= hi && st.axes != self.settings.base)
+            .filter(|st| st.narrow_to >= lo && st.from <= hi && st.axes != self.settings.base)
             .min_by(|a, b| a.axes[1].total_cmp(&b.axes[1]))
             .map_or(base, |st| {
                 (
@@ -827,6 +845,11 @@ fn stretch(s: &ShapeSettings, samples: &[(f64, f64)], step: f64) -> Stretch {
     Stretch {
         from: samples[0].0,
         to: samples[samples.len() - 1].0,
+        narrow_to: samples
+            .iter()
+            .rev()
+            .find(|p| p.1 <= near)
+            .map_or(samples[samples.len() - 1].0, |p| p.0),
         clearance: c,
         narrow_length: narrow,
         axes,
@@ -836,7 +859,7 @@ fn stretch(s: &ShapeSettings, samples: &[(f64, f64)], step: f64) -> Stretch {
 /// The ellipse that fits a free half-width `c`: across, what keeps its
 /// robots `pull_clearance` from the walls (at least a robot's radius from
 /// the centre line); along, what keeps the ring's perimeter, so its robots
-/// keep their spacing.
+/// keep their spacing (in two rows; in one file, the perimeter's length).
 fn column_axes(s: &ShapeSettings, c: f64) -> [f64; 2] {
     let across_m = (c - s.pull_clearance).clamp(s.robot_radius, s.ring);
     let across = (across_m / s.ring).min(s.base[1]);
@@ -850,7 +873,18 @@ fn column_axes(s: &ShapeSettings, c: f64) -> [f64; 2] {
             hi = mid;
         }
     }
-    [0.5 * (lo + hi), across]
+    let along = 0.5 * (lo + hi);
+    // Rows closer than the robots' spacing, or pushed by the walls harder
+    // than they can settle against, merge into one file, which needs the
+    // whole perimeter's length, not half of it: a file of 20 robots on half
+    // of it stood out 0.4 m past the column's ends, "lagging".
+    let one_file = 2.0 * across_m < s.spacing || c - across_m < s.settle_clearance;
+    if one_file && s.robots > 1 {
+        let n = s.robots as f64;
+        let file = 0.5 * perimeter * (n - 1.0) / n;
+        return [along.max(file), across];
+    }
+    [along, across]
 }
 
 /// Ramanujan's approximation of an ellipse's perimeter.
@@ -880,7 +914,7 @@ mod tests {
         for k in 0..50 {
             let q = Vector2::new(0.1 * k as f64 - 2.0, 0.37 * k as f64 - 5.0);
             let qv = Vector2::new(0.2, -0.1);
-            assert_eq!(f.force(&p, q, qv), p.force(q, qv));
+            assert_eq!(f.force(&p, q, qv, || unreachable!()), p.force(q, qv));
             assert_eq!(f.offset(q - qv, 0.8), (q - qv).norm() - 0.8);
         }
     }
@@ -900,7 +934,7 @@ mod tests {
                 -(pot(q + Vector2::new(h, 0.0)) - pot(q - Vector2::new(h, 0.0))) / (2.0 * h),
                 -(pot(q + Vector2::new(0.0, h)) - pot(q - Vector2::new(0.0, h))) / (2.0 * h),
             );
-            let a = f.force(&p, q, Vector2::zeros());
+            let a = f.force(&p, q, Vector2::zeros(), || f64::INFINITY);
             assert!((a - g).norm() < 1e-6, "q {q:?}: {a:?} vs {g:?}");
         }
     }
@@ -912,12 +946,15 @@ mod tests {
         let f = ellipse(1.5, 0.4, -70.0);
         for k in 0..12 {
             let at = f.place(r, k as f64 * 0.5);
-            assert!(f.force(&p, at, Vector2::zeros()).norm() < 1e-9);
+            assert!(f.force(&p, at, Vector2::zeros(), || 1.165).norm() < 1e-9);
             assert!(f.offset(at, r).abs() < 1e-12);
             // Just outside the curve the offset is positive and the field pulls in.
             let out = at * 1.01;
             assert!(f.offset(out, r) > 0.0);
-            assert!(f.force(&p, out, Vector2::zeros()).dot(&at) < 0.0);
+            assert!(f.force(&p, out, Vector2::zeros(), || 1.165).dot(&at) < 0.0);
+            // Far out, the pull stays at its peak.
+            let far = f.force(&p, at * 20.0, Vector2::zeros(), || p.peak_distance());
+            assert!(far.norm() > 0.3 && far.dot(&at) < 0.0, "{far:?}");
         }
     }
 
@@ -966,6 +1003,17 @@ mod tests {
         assert_eq!(st.len(), 1);
         assert!(st[0].narrow_length > 4.0, "{st:?}");
         assert!(st[0].axes[1] < 0.2 && st[0].axes[0] > 1.4, "{st:?}");
+        // Within the settle clearance of the walls its rows merge into one
+        // file as long as (n - 1) / n of the ring's perimeter.
+        let file = std::f64::consts::PI * 4.0 / 5.0;
+        assert!((st[0].axes[0] - file).abs() < 1e-12, "{st:?}");
+        // Rows the walls leave alone keep the ring's perimeter.
+        let roomy = ShapeSettings {
+            settle_clearance: 0.0,
+            spacing: 0.0,
+            ..settings()
+        };
+        let st = find_stretches(&roomy, &route, corridor);
         let perim = ellipse_perimeter(st[0].axes[0], st[0].axes[1]);
         assert!((perim - 2.0 * std::f64::consts::PI).abs() < 1e-6);
         // A gap 1.0 m wide in a 0.3 m wall.

@@ -123,6 +123,7 @@ impl Scenario {
             safety_radius: (self.dynamics.safety == Safety::On)
                 .then_some(self.robots.radius * (1.0 + 1e-9) + 1e-12),
             guide,
+            fpf_peak: std::sync::OnceLock::new(),
             route: RouteSettings {
                 enabled: false,
                 params: RouteParams {
