@@ -42,7 +42,11 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--bin", default=str(ROOT / "target/release/coordinator"))
     a = ap.parse_args()
-    scenarios = sorted((ROOT / "scenarios").glob("*.toml")) + sorted((ROOT / "scenarios/maps").glob("*.toml"))
+    scenarios = (
+        sorted((ROOT / "scenarios").glob("*.toml"))
+        + sorted((ROOT / "scenarios/maps").glob("*.toml"))
+        + sorted((ROOT / "scenarios/shapes").glob("*.toml"))
+    )
     print("| scenario | reached | time to goal | collisions rr / ro | closest robot-robot / robot-obstacle (m) | route | replans | safety steps | stop | stalled robots |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory(prefix="fpf-maps-") as tmp:

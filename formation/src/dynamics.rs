@@ -432,10 +432,12 @@ impl Model {
 
     /// Where robot `i` at `q` heads instead of its place: `None` while it
     /// sees the virtual agent at `va` (the segment between them touches no
-    /// obstacle) and is not told to follow the trail; the agent itself
-    /// when it sees it and is told to follow (the agent is on the route, so
-    /// a robot held at a corridor's mouth is pulled along its middle, not
-    /// into its corner); else the newest trail point it sees (`None` if it
+    /// obstacle) and is not told to follow the trail; when it sees it and
+    /// is told to follow, the newest trail point it sees on its way to the
+    /// agent (towards it), else the agent itself (the agent is on the
+    /// route, so a robot held at a corridor's mouth is pulled along its
+    /// middle, not into its corner, and never back to the route's start);
+    /// else the newest trail point it sees (`None` if it
     /// sees none, and then the FPF pulls as usual). The trail's first point
     /// is the route's start; alone, it guides only a robot told to follow,
     /// so robots that are not spend no visibility test on it. Only the
@@ -455,7 +457,16 @@ impl Model {
             return None;
         }
         if self.visible(q, va, 0.0) {
-            return follows.then_some(va);
+            if !follows {
+                return None;
+            }
+            // The newest trail point it sees on its way to the agent, else
+            // the agent itself.
+            let on_the_way = (0..n)
+                .rev()
+                .map(|k| snap.trail_point(k))
+                .find(|&t| (t - q).dot(&(va - q)) > 0.0 && self.visible(q, t, 0.0));
+            return Some(on_the_way.unwrap_or(va));
         }
         (0..n)
             .rev()

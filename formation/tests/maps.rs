@@ -267,8 +267,9 @@ fn a_robot_that_lags_without_closing_in_is_told_to_follow_the_trail() {
         assert_eq!(planner.following()[0], tick >= third, "tick {tick}");
         assert!(!planner.following()[1..].iter().any(|&f| f), "in place");
     }
-    // Told to follow, it heads for the agent it sees (which is on the
-    // route) rather than for its place; not told, the FPF pulls it.
+    // Told to follow, it heads for the newest trail point it sees on its
+    // way to the agent, else for the agent (which is on the route), rather
+    // than for its place; not told, the FPF pulls it.
     let snap = SliceSnapshot {
         va,
         robots: &robots,
@@ -289,13 +290,25 @@ fn a_robot_that_lags_without_closing_in_is_told_to_follow_the_trail() {
     let follow: &'static [bool] = Box::leak(Box::new(told));
     assert_eq!(
         model.trail_target(&view(follow), 0, q, va.pos),
-        Some(va.pos)
+        Some(trail[0])
+    );
+    let behind = [nalgebra::Vector2::new(-4.0, -4.0)];
+    let behind_only = Trailed {
+        snap: &snap,
+        trail: &behind,
+        follow,
+        shape: formation::shape::ShapeFrame::RING,
+    };
+    assert_eq!(
+        model.trail_target(&behind_only, 0, q, va.pos),
+        Some(va.pos),
+        "a point behind it is not on its way"
     );
     // Behind the wall, out of the agent's sight, it heads for the trail.
-    let behind = nalgebra::Vector2::new(0.5, -2.8);
-    assert!(!model.visible(behind, va.pos, 0.0));
+    let beyond = nalgebra::Vector2::new(0.5, -2.8);
+    assert!(!model.visible(beyond, va.pos, 0.0));
     assert_eq!(
-        model.trail_target(&view(follow), 0, behind, va.pos),
+        model.trail_target(&view(follow), 0, beyond, va.pos),
         Some(trail[1])
     );
     // Out of its sight too, the trail's first point alone (the route's
@@ -306,7 +319,7 @@ fn a_robot_that_lags_without_closing_in_is_told_to_follow_the_trail() {
         follow: &[],
         shape: formation::shape::ShapeFrame::RING,
     };
-    assert_eq!(model.trail_target(&start_only, 0, behind, va.pos), None);
+    assert_eq!(model.trail_target(&start_only, 0, beyond, va.pos), None);
     // Closing in clears it.
     robots[0] = Some(AgentState::at_rest([-4.0, -0.9]));
     let snap = SliceSnapshot {
