@@ -238,35 +238,34 @@ impl Scenario {
 }
 
 /// The smallest distance from a wall beyond which the obstacle repulsion
-/// never pushes harder than the FPF's strongest pull (sampled over the
-/// repulsion's working range): closer, a robot cannot be pulled in.
-/// `pull` is that strongest pull, `model.fpf.peak_pull(10.0 / s1).1`.
+/// never pushes harder than the FPF's strongest pull: closer, a robot
+/// cannot be pulled in. `pull` is that strongest pull,
+/// `model.fpf.peak_pull(10.0 / s1).1`.
 fn pull_clearance(model: &Model, pull: f64) -> f64 {
-    let rep = &model.obstacle_repulsion;
-    let span = 20.0 / rep.s;
-    let n = 4000;
-    (0..=n)
-        .rev()
-        .map(|k| span * k as f64 / n as f64)
-        .find(|&d| rep.in_range(d) && rep.magnitude(d) > pull)
-        .map_or(0.0, |d| d + span / n as f64)
+    push_below(model, pull)
 }
 
 /// How far from a wall a robot's place must be for it to settle there:
 /// where the wall's push falls below the FPF's pull back to the ring at
 /// half the settle deviation (its slope at the design radius times that
-/// distance), sampled over the repulsion's working range.
+/// distance).
 fn settle_clearance(model: &Model, settle_deviation: f64) -> f64 {
     let (r, h) = (model.design_radius, 1e-4 * model.design_radius);
     let slope = (model.fpf.radial_force(r - h) - model.fpf.radial_force(r + h)) / (2.0 * h);
-    let push = slope * 0.5 * settle_deviation;
+    push_below(model, slope * 0.5 * settle_deviation)
+}
+
+/// The smallest distance from a wall beyond which its repulsion never
+/// pushes harder than `force`, sampled over the repulsion's working range
+/// (0 when it never does).
+fn push_below(model: &Model, force: f64) -> f64 {
     let rep = &model.obstacle_repulsion;
     let span = 20.0 / rep.s;
     let n = 4000;
     (0..=n)
         .rev()
         .map(|k| span * k as f64 / n as f64)
-        .find(|&d| rep.in_range(d) && rep.magnitude(d) > push)
+        .find(|&d| rep.in_range(d) && rep.magnitude(d) > force)
         .map_or(0.0, |d| d + span / n as f64)
 }
 
