@@ -516,6 +516,8 @@ pub struct ShapePlanner {
     target: [f64; 2],
     started: bool,
     route: Vec<Vector2<f64>>,
+    /// The route's length (m).
+    route_len: f64,
     stretches: Vec<Stretch>,
     goal_fit: Option<GoalFit>,
     metrics: ShapeMetrics,
@@ -542,6 +544,7 @@ impl ShapePlanner {
             started: false,
             settings,
             route: Vec::new(),
+            route_len: 0.0,
             stretches: Vec::new(),
             goal_fit: None,
         }
@@ -586,6 +589,7 @@ impl ShapePlanner {
         clearance: impl Fn(Vector2<f64>) -> f64,
     ) {
         self.route = waypoints.to_vec();
+        self.route_len = waypoints.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
         if !self.started && self.settings.heading.is_none() {
             // The formation assembles facing its first leg.
             let first = waypoints.first().copied().unwrap_or_default();
@@ -659,9 +663,8 @@ impl ShapePlanner {
     /// Whether the agent at `pos` (`along` metres down its route) is within
     /// the planner's look-ahead of the goal.
     fn near_goal(&self, pos: Vector2<f64>, goal: Vector2<f64>, along: Option<f64>) -> bool {
-        let total: f64 = self.route.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
         let left = match along {
-            Some(s) => total - s,
+            Some(s) => self.route_len - s,
             None => (goal - pos).norm(),
         };
         left <= self.settings.look_ahead
